@@ -26,7 +26,7 @@ def models() -> None:
     from teleadapt.robots import omni, puma560
 
     for arm in (omni(), puma560().locked(3)):
-        console.print(arm.describe())
+        console.print(arm.describe(), markup=False, highlight=False)
         q0 = arm.qlim.mean(axis=1)
         console.print(f"  flange at mid-range q = {np.round(q0, 3)}: {np.round(arm.fkine(q0), 4)} m")
         console.print()
