@@ -59,7 +59,7 @@ OMNI_COM = ((0.0, -0.03, 0.0), (-OMNI_L1 / 2, 0.0, 0.0), (-0.035, 0.0, 0.0))
 OMNI_INERTIA = ((1.5e-4, 1.5e-4, 1.5e-4), (1.0e-6, 7.6e-5, 7.6e-5), (2.0e-5, 8.0e-5, 8.0e-5))
 OMNI_JM = (5.0e-4, 2.5e-4, 2.5e-4)
 
-IK_MARGIN = 1e-3
+IK_MARGIN = 1e-9
 
 #: rotation part of eq. 5, Rz(pi/2) Rx(pi/2): device axes -> corrected axes
 _R_EQ5 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])

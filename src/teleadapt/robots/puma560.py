@@ -67,8 +67,9 @@ QR = np.array([0.0, np.pi / 2, -np.pi / 2, 0.0, 0.0, 0.0])
 QS = np.array([0.0, 0.0, -np.pi / 2, 0.0, 0.0, 0.0])
 QN = np.array([0.0, np.pi / 4, np.pi, 0.0, np.pi / 4, 0.0])
 
-#: fraction of the reach kept clear of the fully stretched/folded singular shells by IK
-IK_MARGIN = 1e-3
+#: relative tolerance at the fully stretched/folded shells (numerical only; singularity
+#: guards live in the loop)
+IK_MARGIN = 1e-9
 
 
 def gear_ratios() -> np.ndarray:
