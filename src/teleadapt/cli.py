@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 from rich.console import Console
 
@@ -30,6 +33,77 @@ def models() -> None:
         q0 = arm.qlim.mean(axis=1)
         console.print(f"  flange at mid-range q = {np.round(q0, 3)}: {np.round(arm.fkine(q0), 4)} m")
         console.print()
+
+
+_WORKSPACE_OUT = Path("teleadapt-out/workspace")
+
+
+@app.command()
+def workspace(
+    points: Annotated[int, typer.Option("--points", "-n", min=100,
+                                        help="Monte Carlo points per robot (paper: 7000).")] = 7000,
+    seed: Annotated[int, typer.Option("--seed", "-s", help="Seed of both clouds.")] = 0,
+    out: Annotated[Path, typer.Option("--out", "-o", file_okay=False,
+                                      help="Folder for fig4a/fig4b (PNG, SVG) and workspace.json.")] = _WORKSPACE_OUT,
+    margin: Annotated[float, typer.Option("--margin", min=0.0,
+                                          help="Boundary clearance for the overlap figures, m.")] = 0.05,
+    propose: Annotated[bool, typer.Option("--propose", help="Also propose a mapping (scale, translation).")] = False,
+) -> None:
+    """Workspace analysis (paper sec. 3, fig. 4): volumes, the eq. 9 mapping and the overlap."""
+    from rich.table import Table
+
+    from teleadapt.plots_workspace import write_workspace_figures
+    from teleadapt.workspace import workspace_report
+
+    rep = workspace_report(n=points, seed=seed, margin=margin, propose=propose)
+    out.mkdir(parents=True, exist_ok=True)
+    data = rep.to_dict()
+    paths = write_workspace_figures(rep, out)
+    paths.append(_write_json(data, out / "workspace.json"))
+
+    t = Table(title=f"Workspaces, {points} points each, seed {seed}")
+    t.add_column("quantity")
+    t.add_column("leader (Omni)", justify="right")
+    t.add_column("follower (PUMA560)", justify="right")
+    t.add_column("ratio", justify="right")
+    for key, label in (("", f"volume, {rep.volume_method} (m³)"), ("_hull", "volume, hull (m³)"),
+                       ("_ik", "volume, IK (m³)")):
+        lv, fv = data[f"leader_volume{key}_m3"], data[f"follower_volume{key}_m3"]
+        t.add_row(label, f"{lv:.4g}", f"{fv:.4g}", f"{lv / fv:.4f} (1/{fv / lv:.0f})")
+    t.add_row("paper", "", "", "about 1/10")
+    console.print(t)
+    m = rep.mapping
+    console.print(f"mapping (eq. 9): S = diag{tuple(float(x) for x in m.scale)}, "
+                  f"T = {tuple(float(x) for x in m.translation)} m, delta = {m.delta:g} rad", markup=False)
+    console.print(f"mapped leader points inside the follower workspace: {rep.mapped_inside_fraction:.1%}; "
+                  f"at least {margin:g} m from its boundary: {rep.mapped_clear_fraction:.1%}")
+    if rep.proposal is not None:
+        inside_c, clear_c = rep.proposal_on_cloud
+        console.print(f"proposed: {rep.proposal.mapping!r}: inside {inside_c:.1%}, clear {clear_c:.1%}",
+                      markup=False)
+    for path in paths:
+        console.print(f"  wrote {path}", markup=False)
+
+
+def _write_json(data: dict, path: Path) -> Path:
+    """Write ``data`` as JSON atomically (temporary file in the same folder, then rename)."""
+    import json
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
 
 
 def main() -> None:  # pragma: no cover - console entry
