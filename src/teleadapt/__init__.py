@@ -4,3 +4,7 @@ Leader PHANTOM Omni, follower PUMA560, WRLS-adaptive admittance and neural compe
 """
 
 __version__ = "0.1.0"
+
+from teleadapt import _cache
+
+_cache.ensure_fresh()
