@@ -1,0 +1,524 @@
+"""Online environment estimation: weighted (forgetting-factor) recursive least squares.
+
+Paper sec. 4.2.3, eq. 42-48, one independent estimator per Cartesian axis. The model is
+eq. 4 on one axis, ``f = B x' + K (x - x_e)``, written linear in the parameters with a
+constant column so that the rest position ``x_e`` is identified too::
+
+    f = phi^T theta,   phi = [(x - x0) / l, x' / v, 1],   theta = [K l, B v, c]
+    x_e = x0 - c / K
+
+* ``x0`` is the regressor origin (m), set by :func:`estimator_reset` to the position at
+  contact onset. The paper's ``phi = [X, X']`` fits ``f = K X + B X'`` and cannot represent
+  ``x_e``; with the absolute position as regressor the ``K`` and ``c`` columns would be
+  nearly collinear (``x ~ 0.6 m`` against penetrations of millimetres).
+* ``l`` (``position_scale``, m) and ``v`` (``velocity_scale``, m/s) normalise the regressor
+  so that its three columns are of order one; ``P(0) = p0 I`` and every covariance bound
+  are in these normalised coordinates. With ``l = v = 1`` it is the plain regressor.
+* ``f`` is the measured environment force on the axis (N, the robot-exerted force ``F_e``
+  of eq. 4, sensor ``F^_e``). For an object approached from above (eq. 51) ``f < 0``; the
+  model and the estimator are the same.
+
+Update, eq. 46-48 (``lambda`` = forgetting factor)::
+
+    L     = P phi / (lambda + phi^T P phi)                       (47)
+    theta = theta + L (f - phi^T theta)                          (46)
+    P     = (P - L phi^T P) / lambda,  then P = (P + P^T) / 2    (48)
+
+Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
+
+(a) *freeze*: while ``|f| < force_threshold`` (no contact, nothing to learn from) theta and
+    P are held. ``force_threshold = 0`` switches it off.
+(b) *covariance bound*: the ``1/lambda`` inflation of eq. 48 is limited to
+    ``max(1, p_max / trace)``, so an update never raises ``trace(P)`` above ``p_max`` (nor
+    above its value before the update): ``trace(P) <= max(trace(P(0)), p_max)`` always.
+    Steady contact (constant regressor) therefore cannot blow P up. The default
+    ``p_max = 10`` is well below ``trace(P(0)) = 3e4``: after a reset the estimator runs as
+    plain least squares until it is well informed (``trace(P) < 10``), and from then on
+    forgets only as much as keeps ``trace(P)`` at ``p_max`` (a constant-trace regime).
+    This is what makes ``lambda = 0.90`` usable with a noisy force sensor: with
+    ``p_max = 3e4`` the estimator remembers about 10 samples and, at 0.05 N of noise, K^
+    is 11 % off (RMS) after a push, against 0.6 % with ``p_max = 10`` (docs/blocks.md).
+    ``p_max = inf`` switches the bound off.
+(c) *reset*: :func:`estimator_reset` at contact onset sets the regressor origin ``x0`` and
+    puts P back to ``P(0)`` and theta to the prior ``[k_prior l, b_prior v, 0]``
+    (rest position at ``x0``; the paper's ``theta(0) = 0``). The step does the same by
+    itself at the first update after ``auto_reset_after`` consecutive frozen samples
+    (a new contact), with ``x0`` = the position of that sample; ``inf`` switches the
+    automatic reset off.
+
+Confidence gate (``estimator_gate`` / column ``GATE``): the estimate may be handed to the
+admittance model only when, since the last reset, *all* of
+
+* at least ``gate_min_updates`` updates ran (not frozen),
+* the positions of the updates (and the reset point ``x0``) span at least
+  ``gate_min_range`` (m): ``K`` is not identifiable before the penetration changes (the
+  "gentle touch" trap),
+* the normalised a-priori residual ``|f - phi^T theta| / max(|f|, residual_force_floor)``,
+  averaged over an exponential window of ``residual_window`` samples, is at most
+  ``gate_max_residual``,
+* ``K^ >= gate_k_min`` (N/m),
+* the standard error of ``K^``, ``sigma_e sqrt(P_KK) / l`` with ``sigma_e^2`` the averaged
+  squared residual, is at most ``gate_max_k_std K^`` (the covariance criterion: it keeps
+  the gate shut under sensor noise until K is actually determined).
+
+Once open, the gate is latched until the next reset, except that it closes again when the
+averaged normalised residual exceeds ``gate_close_residual`` or ``K^`` falls below
+``gate_k_min`` (hysteresis, so that it does not chatter).
+
+State layout (``estimator_state``): shape ``(3, N_STATE)`` float64, one row per axis; the
+columns are the module constants ``THETA`` (3 columns, normalised ``[K l, B v, c]``),
+``P`` (9 columns, row-major 3x3, normalised), ``X0`` (m), ``N_UPD``, ``X_LO``, ``X_HI`` (m),
+``RESID`` (N), ``RESID_AVG``, ``GATE``, ``FROZEN``, ``FROZEN_RUN``, ``RESID_MS`` (N^2).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "WRLSParams",
+    "wrls",
+    "estimator_state",
+    "estimator_reset",
+    "estimator_step",
+    "estimator_outputs",
+    "estimator_gate",
+    "estimator_theta",
+    "N_STATE",
+    "N_OUT",
+    "OUT_K",
+    "OUT_B",
+    "OUT_XE",
+    "OUT_TRACE",
+    "OUT_RESID",
+    "OUT_GATE",
+]
+
+# --- state columns -----------------------------------------------------------------------
+THETA = 0  # 3 columns: normalised parameters [K l, B v, c]
+P = 3  # 9 columns: covariance, row-major 3x3, normalised coordinates
+X0 = 12  # regressor origin, m
+N_UPD = 13  # updates since reset
+X_LO = 14  # smallest position seen by an update since reset, m
+X_HI = 15  # largest position seen by an update since reset, m
+RESID = 16  # last a-priori residual f - phi^T theta, N
+RESID_AVG = 17  # exponentially averaged normalised residual
+GATE = 18  # 1.0 when the estimate may be used
+FROZEN = 19  # 1.0 when the last step was frozen (guard a)
+FROZEN_RUN = 20  # consecutive frozen steps (for the automatic reset at contact onset)
+RESID_MS = 21  # exponentially averaged squared residual, N^2
+N_STATE = 22
+
+# --- output columns of estimator_outputs ---------------------------------------------------
+OUT_K = 0  # K^ clipped >= 0, N/m
+OUT_B = 1  # B^ clipped >= 0, N s/m
+OUT_XE = 2  # rest position x0 - c / K^, m
+OUT_TRACE = 3  # trace(P), normalised coordinates
+OUT_RESID = 4  # last a-priori residual, N
+OUT_GATE = 5  # 1.0 when the gate is open
+N_OUT = 6
+
+
+def _finite_float(name: str, value, lo: float, hi: float, *, lo_open=False, hi_open=False,
+                  unit: str = "", allow_inf: bool = False) -> float:
+    """``float(value)`` if within the range, else a ``ValueError`` naming it."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a number, got {value!r}") from None
+    lo_ok = v > lo if lo_open else v >= lo
+    hi_ok = v < hi if hi_open else v <= hi
+    finite_ok = np.isfinite(v) or (allow_inf and v == np.inf)
+    if not (finite_ok and not np.isnan(v) and lo_ok and hi_ok):
+        lb = "(" if lo_open else "["
+        rb = ")" if hi_open else "]"
+        allowed = f"{lb}{lo:g}, {hi:g}{rb} {unit}".rstrip()
+        raise ValueError(f"{name}: got {value!r}, allowed range {allowed}")
+    return v
+
+
+class WRLSParams(NamedTuple):
+    """Packed parameters of the per-axis WRLS estimator (eq. 42-48), SI units.
+
+    Attributes
+    ----------
+    forgetting : float
+        Forgetting factor ``lambda`` of eq. 45-48 (paper: 0.90).
+    p0 : float
+        Initial covariance ``P(0) = p0 I`` in normalised coordinates (paper: 10000).
+    k_prior, b_prior : float
+        Prior ``K`` (N/m) and ``B`` (N s/m) that a reset starts from (paper: 0).
+    position_scale : float
+        Regressor scale ``l`` of the penetration, m.
+    velocity_scale : float
+        Regressor scale ``v`` of the velocity, m/s.
+    force_threshold : float
+        Freeze (guard a) while ``|f|`` is below it, N; 0 disables.
+    p_max : float
+        Bound on ``trace(P)`` (guard b), normalised coordinates; ``inf`` disables.
+    gate_min_updates : float
+        Updates needed since reset before the gate may open.
+    gate_min_range : float
+        Penetration range needed since reset before the gate may open, m.
+    gate_k_min : float
+        Smallest ``K^`` the gate accepts, N/m.
+    gate_max_residual : float
+        Averaged normalised residual below which the gate may open.
+    gate_close_residual : float
+        Averaged normalised residual above which an open gate closes.
+    gate_max_k_std : float
+        Largest relative standard error of ``K^`` with which the gate may open.
+    residual_window : float
+        Length (samples) of the exponential residual averages.
+    residual_force_floor : float
+        Smallest force the residual is normalised by, N.
+    auto_reset_after : float
+        Consecutive frozen samples after which the next update resets the estimator.
+    """
+
+    forgetting: float
+    p0: float
+    k_prior: float
+    b_prior: float
+    position_scale: float
+    velocity_scale: float
+    force_threshold: float
+    p_max: float
+    gate_min_updates: float
+    gate_min_range: float
+    gate_k_min: float
+    gate_max_residual: float
+    gate_close_residual: float
+    gate_max_k_std: float
+    residual_window: float
+    residual_force_floor: float
+    auto_reset_after: float
+
+
+def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
+         b_prior: float = 0.0, position_scale: float = 0.01, velocity_scale: float = 0.1,
+         force_threshold: float = 0.2, p_max: float = 10.0,
+         gate_min_updates: float = 50, gate_min_range: float = 1.0e-3,
+         gate_k_min: float = 10.0, gate_max_residual: float = 0.02,
+         gate_close_residual: float = 0.1, gate_max_k_std: float = 0.01,
+         residual_window: float = 20.0, residual_force_floor: float = 1.0,
+         auto_reset_after: float = 100.0) -> WRLSParams:
+    """Parameters of the WRLS estimator of eq. 42-48 with its guards and gate.
+
+    Defaults: the paper's ``P(0) = 10000 I``, ``theta(0) = 0``, ``lambda = 0.90`` (sec. 5);
+    the regressor scales, guards and gate are this library's (module docstring).
+
+    Parameters
+    ----------
+    forgetting : float
+        ``lambda`` in ``(0, 1]``.
+    p0 : float
+        ``P(0) = p0 I``, in ``(0, 1e12]`` (normalised coordinates).
+    k_prior : float
+        Prior stiffness after a reset, N/m, ``>= 0``.
+    b_prior : float
+        Prior damping after a reset, N s/m, ``>= 0``.
+    position_scale : float
+        Penetration scale ``l`` of the regressor, m, in ``(0, 10]``.
+    velocity_scale : float
+        Velocity scale ``v`` of the regressor, m/s, in ``(0, 100]``.
+    force_threshold : float
+        Freeze threshold on ``|f|`` (guard a), N, ``>= 0`` (0: never freeze). Default
+        0.2 N, four standard deviations of a 0.05 N sensor noise.
+    p_max : float
+        Bound on ``trace(P)`` (guard b), normalised coordinates, ``> 0``; ``inf`` disables.
+    gate_min_updates : float
+        Updates since reset before the gate may open, ``>= 1``.
+    gate_min_range : float
+        Penetration range since reset before the gate may open, m, ``>= 0``.
+    gate_k_min : float
+        Smallest accepted ``K^``, N/m, ``>= 0``.
+    gate_max_residual : float
+        Averaged normalised residual to open the gate, ``> 0``.
+    gate_close_residual : float
+        Averaged normalised residual that closes an open gate, ``>= gate_max_residual``.
+    gate_max_k_std : float
+        Largest relative standard error of ``K^`` to open the gate, ``> 0``.
+    residual_window : float
+        Samples of the exponential residual averages, ``>= 1``.
+    residual_force_floor : float
+        Smallest force the residual is normalised by, N, ``> 0``.
+    auto_reset_after : float
+        Consecutive frozen samples after which the next update resets (guard c), ``>= 1``
+        or ``inf``.
+
+    Returns
+    -------
+    WRLSParams
+
+    Raises
+    ------
+    ValueError
+        Naming the argument, the bad value and the allowed range.
+    """
+    forgetting = _finite_float("forgetting", forgetting, 0.0, 1.0, lo_open=True)
+    p0 = _finite_float("p0", p0, 0.0, 1e12, lo_open=True)
+    k_prior = _finite_float("k_prior", k_prior, 0.0, 1e9, unit="N/m")
+    b_prior = _finite_float("b_prior", b_prior, 0.0, 1e9, unit="N s/m")
+    position_scale = _finite_float("position_scale", position_scale, 0.0, 10.0, lo_open=True,
+                                   unit="m")
+    velocity_scale = _finite_float("velocity_scale", velocity_scale, 0.0, 100.0, lo_open=True,
+                                   unit="m/s")
+    force_threshold = _finite_float("force_threshold", force_threshold, 0.0, 1e6, unit="N")
+    p_max = _finite_float("p_max", p_max, 0.0, np.inf, lo_open=True, allow_inf=True)
+    gate_min_updates = _finite_float("gate_min_updates", gate_min_updates, 1.0, 1e12)
+    gate_min_range = _finite_float("gate_min_range", gate_min_range, 0.0, 10.0, unit="m")
+    gate_k_min = _finite_float("gate_k_min", gate_k_min, 0.0, 1e9, unit="N/m")
+    gate_max_residual = _finite_float("gate_max_residual", gate_max_residual, 0.0, 1e3,
+                                      lo_open=True)
+    gate_close_residual = _finite_float("gate_close_residual", gate_close_residual,
+                                        gate_max_residual, 1e3)
+    gate_max_k_std = _finite_float("gate_max_k_std", gate_max_k_std, 0.0, 1e3, lo_open=True)
+    residual_window = _finite_float("residual_window", residual_window, 1.0, 1e9)
+    residual_force_floor = _finite_float("residual_force_floor", residual_force_floor, 0.0,
+                                         1e6, lo_open=True, unit="N")
+    auto_reset_after = _finite_float("auto_reset_after", auto_reset_after, 1.0, np.inf,
+                                     allow_inf=True)
+    return WRLSParams(forgetting=forgetting, p0=p0, k_prior=k_prior, b_prior=b_prior,
+                      position_scale=position_scale, velocity_scale=velocity_scale,
+                      force_threshold=force_threshold, p_max=p_max,
+                      gate_min_updates=gate_min_updates, gate_min_range=gate_min_range,
+                      gate_k_min=gate_k_min, gate_max_residual=gate_max_residual,
+                      gate_close_residual=gate_close_residual, gate_max_k_std=gate_max_k_std,
+                      residual_window=residual_window,
+                      residual_force_floor=residual_force_floor,
+                      auto_reset_after=auto_reset_after)
+
+
+def estimator_state(p: WRLSParams, x0=None) -> np.ndarray:
+    """Preallocated estimator state for the three axes, each at its reset values.
+
+    Parameters
+    ----------
+    p : WRLSParams
+    x0 : None, float or (3,) array_like
+        Regressor origin of each axis, m. ``None`` (default): taken from the first update
+        (an automatic reset is pending, unless ``auto_reset_after`` is ``inf``; then 0).
+
+    Returns
+    -------
+    (3, N_STATE) float64 ndarray
+        Column layout in the module docstring.
+    """
+    s = np.zeros((3, N_STATE))
+    pending = x0 is None
+    x0 = np.broadcast_to(np.asarray(0.0 if pending else x0, dtype=np.float64), (3,))
+    for ax in range(3):
+        estimator_reset(p, s, ax, float(x0[ax]))
+        if pending and np.isfinite(p.auto_reset_after):
+            s[ax, FROZEN_RUN] = p.auto_reset_after
+    return s
+
+
+@njit(cache=True)
+def estimator_reset(p, state, axis, x0):
+    """Contact onset (guard c): regressor origin ``x0``, ``P = P(0)``, theta = prior.
+
+    Parameters
+    ----------
+    p : WRLSParams
+    state : (3, N_STATE) float64 ndarray
+        Updated in place.
+    axis : int
+        0, 1 or 2.
+    x0 : float
+        Position at contact onset, m; the prior puts the rest position there.
+    """
+    row = state[axis]
+    row[THETA + 0] = p.k_prior * p.position_scale
+    row[THETA + 1] = p.b_prior * p.velocity_scale
+    row[THETA + 2] = 0.0
+    for i in range(9):
+        row[P + i] = 0.0
+    row[P + 0] = p.p0
+    row[P + 4] = p.p0
+    row[P + 8] = p.p0
+    row[X0] = x0
+    row[N_UPD] = 0.0
+    row[X_LO] = x0
+    row[X_HI] = x0
+    row[RESID] = 0.0
+    row[RESID_AVG] = 1.0  # pessimistic until data say otherwise
+    row[GATE] = 0.0
+    row[FROZEN] = 1.0
+    row[FROZEN_RUN] = 0.0
+    row[RESID_MS] = 0.0
+
+
+@njit(cache=True)
+def estimator_step(p, state, axis, x, xdot, f):
+    """One WRLS update (eq. 46-48) on ``axis`` with the guards and the gate.
+
+    Parameters
+    ----------
+    p : WRLSParams
+    state : (3, N_STATE) float64 ndarray
+        Updated in place.
+    axis : int
+        0, 1 or 2.
+    x : float
+        Measured position on the axis, m (base frame).
+    xdot : float
+        Measured velocity on the axis, m/s.
+    f : float
+        Measured environment force on the axis, N (robot-exerted ``F_e`` of eq. 4).
+
+    Returns
+    -------
+    float
+        1.0 when the gate is open after this step, else 0.0.
+    """
+    row = state[axis]
+    lam = p.forgetting
+    if not (abs(f) >= p.force_threshold and np.isfinite(f) and np.isfinite(x)
+            and np.isfinite(xdot)):
+        # guard (a): unexcited (or an invalid sample): hold everything
+        row[FROZEN] = 1.0
+        row[FROZEN_RUN] += 1.0
+        return row[GATE]
+    if row[FROZEN_RUN] >= p.auto_reset_after:  # guard (c), automatic: contact onset
+        estimator_reset(p, state, axis, x)
+    row[FROZEN] = 0.0
+    row[FROZEN_RUN] = 0.0
+    # normalised regressor, eq. 34 with the constant column
+    f0 = (x - row[X0]) / p.position_scale
+    f1 = xdot / p.velocity_scale
+    f2 = 1.0
+    p00 = row[P + 0]
+    p01 = row[P + 1]
+    p02 = row[P + 2]
+    p11 = row[P + 4]
+    p12 = row[P + 5]
+    p22 = row[P + 8]
+    # P phi (P symmetric)
+    g0 = p00 * f0 + p01 * f1 + p02 * f2
+    g1 = p01 * f0 + p11 * f1 + p12 * f2
+    g2 = p02 * f0 + p12 * f1 + p22 * f2
+    den = lam + f0 * g0 + f1 * g1 + f2 * g2
+    l0 = g0 / den  # eq. 47
+    l1 = g1 / den
+    l2 = g2 / den
+    e = f - (f0 * row[THETA + 0] + f1 * row[THETA + 1] + f2 * row[THETA + 2])  # eq. 35
+    row[THETA + 0] += l0 * e  # eq. 46
+    row[THETA + 1] += l1 * e
+    row[THETA + 2] += l2 * e
+    # eq. 48: P - L phi^T P = P - L (P phi)^T, symmetrised
+    q00 = p00 - l0 * g0
+    q11 = p11 - l1 * g1
+    q22 = p22 - l2 * g2
+    q01 = p01 - 0.5 * (l0 * g1 + l1 * g0)
+    q02 = p02 - 0.5 * (l0 * g2 + l2 * g0)
+    q12 = p12 - 0.5 * (l1 * g2 + l2 * g1)
+    tr = q00 + q11 + q22
+    scale = 1.0 / lam
+    if tr * scale > p.p_max:  # guard (b): limit the inflation
+        scale = p.p_max / tr
+        if scale < 1.0:
+            scale = 1.0
+    row[P + 0] = q00 * scale
+    row[P + 1] = q01 * scale
+    row[P + 2] = q02 * scale
+    row[P + 3] = q01 * scale
+    row[P + 4] = q11 * scale
+    row[P + 5] = q12 * scale
+    row[P + 6] = q02 * scale
+    row[P + 7] = q12 * scale
+    row[P + 8] = q22 * scale
+    # gate bookkeeping
+    row[N_UPD] += 1.0
+    if x < row[X_LO]:
+        row[X_LO] = x
+    if x > row[X_HI]:
+        row[X_HI] = x
+    row[RESID] = e
+    fa = abs(f)
+    if fa < p.residual_force_floor:
+        fa = p.residual_force_floor
+    r = abs(e) / fa
+    row[RESID_AVG] += (r - row[RESID_AVG]) / p.residual_window
+    row[RESID_MS] += (e * e - row[RESID_MS]) / p.residual_window
+    k_hat = row[THETA + 0] / p.position_scale
+    # standard error of K^ (N/m): sigma_e sqrt(P_KK) / l
+    k_std = np.sqrt(row[RESID_MS] * row[P + 0]) / p.position_scale
+    if row[GATE] > 0.5:
+        if row[RESID_AVG] > p.gate_close_residual or k_hat < p.gate_k_min:
+            row[GATE] = 0.0
+    elif (row[N_UPD] >= p.gate_min_updates
+          and row[X_HI] - row[X_LO] >= p.gate_min_range
+          and row[RESID_AVG] <= p.gate_max_residual
+          and k_hat >= p.gate_k_min
+          and k_std <= p.gate_max_k_std * k_hat):
+        row[GATE] = 1.0
+    return row[GATE]
+
+
+@njit(cache=True)
+def estimator_outputs(p, state, axis, out):
+    """The estimate of ``axis`` as the rest of the loop uses it.
+
+    Parameters
+    ----------
+    p : WRLSParams
+    state : (3, N_STATE) float64 ndarray
+    axis : int
+        0, 1 or 2.
+    out : (N_OUT,) float64 ndarray
+        Receives ``[K^ >= 0 (N/m), B^ >= 0 (N s/m), x_e (m), trace(P), last residual (N),
+        gate (1.0 open / 0.0 closed)]``. ``x_e = x0 - c / K^`` with the unclipped ``K^``;
+        it is ``x0`` while ``K^ <= 1e-9 N/m`` (not identified).
+    """
+    row = state[axis]
+    k = row[THETA + 0] / p.position_scale
+    b = row[THETA + 1] / p.velocity_scale
+    c = row[THETA + 2]
+    out[OUT_K] = k if k > 0.0 else 0.0
+    out[OUT_B] = b if b > 0.0 else 0.0
+    out[OUT_XE] = row[X0] - c / k if k > 1e-9 else row[X0]
+    out[OUT_TRACE] = row[P + 0] + row[P + 4] + row[P + 8]
+    out[OUT_RESID] = row[RESID]
+    out[OUT_GATE] = row[GATE]
+
+
+@njit(cache=True)
+def estimator_gate(state, axis):
+    """Whether the estimate of ``axis`` may be handed to the admittance model.
+
+    Parameters
+    ----------
+    state : (3, N_STATE) float64 ndarray
+    axis : int
+        0, 1 or 2.
+
+    Returns
+    -------
+    bool
+        The confidence gate (criteria in the module docstring).
+    """
+    return state[axis, GATE] > 0.5
+
+
+@njit(cache=True)
+def estimator_theta(p, state, axis, out3):
+    """The unclipped estimate in physical units, ``f = K (x - x0) + B x' + c``.
+
+    Parameters
+    ----------
+    p : WRLSParams
+    state : (3, N_STATE) float64 ndarray
+    axis : int
+        0, 1 or 2.
+    out3 : (3,) float64 ndarray
+        Receives ``[K (N/m), B (N s/m), c (N)]``.
+    """
+    row = state[axis]
+    out3[0] = row[THETA + 0] / p.position_scale
+    out3[1] = row[THETA + 1] / p.velocity_scale
+    out3[2] = row[THETA + 2]

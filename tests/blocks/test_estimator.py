@@ -1,0 +1,557 @@
+"""WRLS estimator of eq. 42-48: batch least squares, synthetic contacts, guards, noise."""
+
+import numpy as np
+import pytest
+from numba import njit
+
+from teleadapt.blocks import estimator as E
+from teleadapt.blocks.estimator import (
+    N_OUT,
+    OUT_B,
+    OUT_GATE,
+    OUT_K,
+    OUT_TRACE,
+    OUT_XE,
+    estimator_outputs,
+    estimator_reset,
+    estimator_state,
+    estimator_step,
+    estimator_theta,
+    wrls,
+)
+
+DT = 1e-3
+# (K N/m, B N s/m, x_e m, inward normal): eq. 49-51
+OBJECTS = {
+    "object1": (500.0, 10.0, 0.60, 1.0),
+    "object2": (900.0, 0.0, 0.23, 1.0),
+    "object3": (2000.0, 20.0, -0.284, -1.0),
+}
+GUARDS_OFF = dict(force_threshold=0.0, p_max=np.inf, auto_reset_after=np.inf)
+
+
+# ---------------------------------------------------------------------------------------
+# compiled drivers (they call the package's kernels, nothing else)
+# ---------------------------------------------------------------------------------------
+
+
+@njit
+def run(p, st, axis, x, xd, f, res):
+    """Step through the samples; ``res[k] = [outputs (6), K, B, c unclipped]``."""
+    out = np.zeros(N_OUT)
+    th = np.zeros(3)
+    for k in range(x.shape[0]):
+        estimator_step(p, st, axis, x[k], xd[k], f[k])
+        estimator_outputs(p, st, axis, out)
+        estimator_theta(p, st, axis, th)
+        for j in range(N_OUT):
+            res[k, j] = out[j]
+        res[k, 6] = th[0]
+        res[k, 7] = th[1]
+        res[k, 8] = th[2]
+
+
+def estimate(p, x, xd, f, st=None, axis=0):
+    st = estimator_state(p) if st is None else st
+    res = np.zeros((len(x), 9))
+    run(p, st, axis, np.ascontiguousarray(x), np.ascontiguousarray(xd), np.ascontiguousarray(f),
+        res)
+    return res
+
+
+@njit
+def run_const(p, st, axis, x, xd, f, n):
+    """``n`` identical samples (steady contact or free space); returns the largest trace."""
+    out = np.zeros(N_OUT)
+    tr_max = 0.0
+    for _ in range(n):
+        estimator_step(p, st, axis, x, xd, f)
+        estimator_outputs(p, st, axis, out)
+        if out[OUT_TRACE] > tr_max:
+            tr_max = out[OUT_TRACE]
+    return tr_max
+
+
+@njit
+def run_free_space(p, st, axis, n, dt):
+    """Free-space motion (a slow figure, f = 0) for ``n`` samples; largest trace and the
+    largest asymmetry of P seen."""
+    out = np.zeros(N_OUT)
+    tr_max = 0.0
+    skew = 0.0
+    for k in range(n):
+        t = k * dt
+        x = 0.5 + 0.05 * np.sin(0.7 * t) + 0.01 * np.sin(13.0 * t)
+        xd = 0.035 * np.cos(0.7 * t) + 0.13 * np.cos(13.0 * t)
+        estimator_step(p, st, axis, x, xd, 0.0)
+        estimator_outputs(p, st, axis, out)
+        if out[OUT_TRACE] > tr_max:
+            tr_max = out[OUT_TRACE]
+        for i in range(3):
+            for j in range(3):
+                d = abs(st[axis, 3 + 3 * i + j] - st[axis, 3 + 3 * j + i])
+                if d > skew:
+                    skew = d
+    return tr_max, skew
+
+
+# ---------------------------------------------------------------------------------------
+# synthetic contacts: eq. 4 with a smooth push
+# ---------------------------------------------------------------------------------------
+
+
+def _smooth(s):
+    s = np.clip(s, 0.0, 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4
+
+
+def push(depth, *, t_pre=0.2, t_rise=0.3, t_hold=0.5, t_fall=0.3, t_post=0.2, approach=0.005):
+    """Penetration history (m, m/s): approach from ``-approach`` to the surface, rise to
+    ``depth`` over ``t_rise``, hold, fall back to the surface, leave."""
+    T = t_pre + t_rise + t_hold + t_fall + t_post
+    t = np.arange(int(round(T / DT))) * DT
+    d = np.zeros_like(t)
+    v = np.zeros_like(t)
+    q, dq = _smooth(t / t_pre)
+    pre = t < t_pre
+    d[pre] = -approach * (1 - q[pre])
+    v[pre] = approach * dq[pre] / t_pre
+    u = t - t_pre
+    q, dq = _smooth(u / t_rise)
+    m = (u >= 0) & (u < t_rise)
+    d[m], v[m] = depth * q[m], depth * dq[m] / t_rise
+    d[(u >= t_rise) & (u < t_rise + t_hold)] = depth
+    w = u - t_rise - t_hold
+    q, dq = _smooth(w / t_fall)
+    m = (w >= 0) & (w < t_fall)
+    d[m], v[m] = depth * (1 - q[m]), -depth * dq[m] / t_fall
+    m = w >= t_fall
+    d[m] = -approach * _smooth((w[m] - t_fall) / t_post)[0]
+    v[m] = -approach * _smooth((w[m] - t_fall) / t_post)[1] / t_post
+    return t, d, v
+
+
+def contact(K, B, xe, n, d, v):
+    """Positions, velocities and the unilateral eq. 4 force (robot-exerted, N)."""
+    x = xe + n * d
+    xd = n * v
+    fn = np.where(d > 0, np.maximum(0.0, K * d + B * v), 0.0)
+    return x, xd, n * fn
+
+
+def converged(res, K, B, xe):
+    """Samples at which K^ is within 1 %, B^ within 5 % (0.05 N s/m when B = 0), x_e within
+    0.1 mm."""
+    b_tol = 0.05 * B if B > 0 else 0.05
+    return ((np.abs(res[:, OUT_K] / K - 1) <= 0.01) & (np.abs(res[:, 7] - B) <= b_tol)
+            & (np.abs(res[:, OUT_XE] - xe) <= 1e-4))
+
+
+# ---------------------------------------------------------------------------------------
+# (1) the recursion is the weighted, regularised least-squares problem of eq. 45
+# ---------------------------------------------------------------------------------------
+
+
+def batch_solution(phi, f, lam, p0, theta0):
+    """argmin sum lam^(N-i) (f_i - phi_i theta)^2 + lam^N (theta-theta0)^T P0^-1 (theta-theta0)."""
+    N = len(f)
+    w = lam ** (N - 1 - np.arange(N))
+    H = (phi * w[:, None]).T @ phi + lam**N * np.eye(3) / p0
+    g = (phi * w[:, None]).T @ f + lam**N * theta0 / p0
+    return np.linalg.solve(H, g), np.linalg.inv(H)
+
+
+@pytest.mark.parametrize("lam", [0.98, 0.9])
+@pytest.mark.parametrize("N", [1, 2, 5, 40, 300])
+def test_recursion_equals_batch_least_squares(lam, N):
+    rng = np.random.default_rng(N)
+    p = wrls(forgetting=lam, position_scale=1.0, velocity_scale=1.0, **GUARDS_OFF)
+    x = rng.standard_normal(N)
+    xd = rng.standard_normal(N)
+    f = 3.0 * x - 1.5 * xd + 0.7 + 0.3 * rng.standard_normal(N)
+    st = estimator_state(p, x0=0.0)
+    res = estimate(p, x, xd, f, st=st)
+    phi = np.column_stack([x, xd, np.ones(N)])
+    theta, P = batch_solution(phi, f, lam, 1e4, np.zeros(3))
+    np.testing.assert_allclose(res[-1, 6:9], theta, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(st[0, 3:12].reshape(3, 3), P, rtol=1e-7, atol=1e-9 * 1e4)
+
+
+def test_recursion_with_scaled_regressor_origin_and_prior():
+    rng = np.random.default_rng(7)
+    N = 200
+    p = wrls(forgetting=0.95, k_prior=300.0, b_prior=4.0, **GUARDS_OFF)  # default scales
+    l, v = p.position_scale, p.velocity_scale
+    x0 = 0.6
+    x = x0 + 0.01 * rng.standard_normal(N)
+    xd = 0.1 * rng.standard_normal(N)
+    f = 450.0 * (x - 0.601) + 8.0 * xd + 0.02 * rng.standard_normal(N)
+    st = estimator_state(p, x0=x0)
+    res = estimate(p, x, xd, f, st=st)
+    phi = np.column_stack([(x - x0) / l, xd / v, np.ones(N)])
+    theta, _ = batch_solution(phi, f, 0.95, p.p0, np.array([300.0 * l, 4.0 * v, 0.0]))
+    np.testing.assert_allclose(res[-1, 6:9], theta * [1 / l, 1 / v, 1.0], rtol=1e-8)
+
+
+# ---------------------------------------------------------------------------------------
+# (2) synthetic contacts with the paper's objects, default parameters
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(OBJECTS))
+def test_contact_converges_and_gate_opens_after_convergence(name):
+    K, B, xe, n = OBJECTS[name]
+    p = wrls()
+    t, d, v = push(10.0 / K)  # a 10 N push
+    x, xd, f = contact(K, B, xe, n, d, v)
+    res = estimate(p, x, xd, f)
+    onset = np.argmax(np.abs(f) >= p.force_threshold)
+    last = np.nonzero(np.abs(f) >= p.force_threshold)[0][-1]
+    ok = converged(res, K, B, xe)
+    bad = np.nonzero(~ok[onset:last + 1])[0]
+    t_conv = (bad[-1] + 1) * DT  # from onset until converged for good
+    # measured: 0.055 s (object 1), 0.096 s (object 2), 0.087 s (object 3)
+    assert t_conv < 0.12
+    hold = (t > 0.2 + 0.3) & (t < 0.2 + 0.3 + 0.5)
+    assert np.all(ok[hold])
+    assert np.max(np.abs(res[hold, OUT_K] / K - 1)) < 1e-3
+    assert np.max(np.abs(res[hold, OUT_XE] - xe)) < 1e-6
+    # gate: opens once, after convergence, never while K^ is more than 5 % off
+    g = res[:, OUT_GATE] > 0.5
+    assert g[hold].all()
+    i_open = np.argmax(g)
+    assert i_open - onset >= p.gate_min_updates - 1
+    assert np.max(np.abs(res[g, OUT_K] / K - 1)) < 0.05
+    assert np.count_nonzero(np.diff(g.astype(int)) == 1) == 1
+    # the estimate is held (frozen) after the contact ends, in free space
+    np.testing.assert_array_equal(res[-1], res[last])
+
+
+def test_explicit_reset_at_onset_equals_automatic_reset():
+    K, B, xe, n = OBJECTS["object3"]
+    p = wrls()
+    t, d, v = push(0.005)
+    x, xd, f = contact(K, B, xe, n, d, v)
+    auto = estimate(p, x, xd, f)
+    onset = np.argmax(np.abs(f) >= p.force_threshold)
+    st = estimator_state(wrls(), x0=0.0)
+    r1 = estimate(p, x[:onset], xd[:onset], f[:onset], st=st)  # free space: frozen
+    estimator_reset(p, st, 0, x[onset])
+    r2 = estimate(p, x[onset:], xd[onset:], f[onset:], st=st)
+    np.testing.assert_array_equal(np.vstack([r1, r2])[onset:], auto[onset:])
+
+
+def test_axes_are_independent():
+    p = wrls()
+    st = estimator_state(p)
+    K, B, xe, n = OBJECTS["object1"]
+    t, d, v = push(0.02)
+    x, xd, f = contact(K, B, xe, n, d, v)
+    ref = estimate(p, x, xd, f)
+    res = estimate(p, x, xd, f, st=st, axis=1)
+    np.testing.assert_array_equal(res, ref)
+    fresh = estimator_state(p)
+    np.testing.assert_array_equal(st[0], fresh[0])
+    np.testing.assert_array_equal(st[2], fresh[2])
+
+
+# ---------------------------------------------------------------------------------------
+# the gate must not open on a lucky sample
+# ---------------------------------------------------------------------------------------
+
+
+def test_gate_needs_several_updates():
+    p = wrls()
+    K, B, xe = 500.0, 10.0, 0.6
+    rng = np.random.default_rng(3)
+    # fewer than gate_min_updates samples, perfectly consistent, 10 mm of range
+    x = xe + 0.001 + 0.01 * rng.random(40)
+    xd = 0.1 * rng.standard_normal(40)
+    f = K * (x - xe) + B * xd
+    res = estimate(p, x, xd, f)
+    assert np.all(res[:, OUT_GATE] == 0.0)
+    assert res[-1, OUT_K] == pytest.approx(K, rel=1e-5)  # already right, but not trusted
+    assert res[-1, OUT_XE] == pytest.approx(xe, abs=1e-7)
+    # more of the same: opens once the residual averages have forgotten the first,
+    # uninformed samples (measured: after 117 updates)
+    res = estimate(p, np.tile(x, 4), np.tile(xd, 4), np.tile(f, 4))
+    assert res[-1, OUT_GATE] == 1.0
+
+
+def test_gentle_touch_keeps_gate_closed_for_ten_minutes_then_push_converges():
+    """SYSTEM.md sec. 6 trap: a touch that holds almost no force leaves K unidentifiable."""
+    K, B, xe, n = OBJECTS["object1"]
+    p = wrls()
+    # touch to 0.5 mm (0.25 N) over 50 ms, then hold still for 10 minutes
+    t, d, v = push(0.0005, t_rise=0.05, t_hold=0.1, t_fall=1e-9, t_post=0.0)
+    d, v, t = d[:300], v[:300], t[:300]  # stop before the fall: still touching
+    x, xd, f = contact(K, B, xe, n, d, v)
+    st = estimator_state(p)
+    res = estimate(p, x, xd, f, st=st)
+    assert np.all(res[:, OUT_GATE] == 0.0)
+    tr_max = run_const(p, st, 0, x[-1], 0.0, f[-1], 600_000)
+    assert np.all(np.isfinite(st)) and st[0, E.GATE] == 0.0
+    assert tr_max <= 3 * p.p0 + 1e-9  # P bounded by its reset value
+    # now push to 20 mm: converged within 0.5 s of the start of the push
+    t2, d2, v2 = push(0.02, t_pre=1e-9, t_rise=0.3, t_hold=0.5, t_fall=1e-9, t_post=0.0)
+    d2 = 0.0005 + d2 * (0.0195 / 0.02)
+    v2 = v2 * (0.0195 / 0.02)
+    x2, xd2, f2 = contact(K, B, xe, n, d2, v2)
+    res2 = estimate(p, x2, xd2, f2, st=st)
+    ok = converged(res2, K, B, xe)
+    bad = np.nonzero(~ok)[0]
+    assert bad[-1] * DT < 0.5  # measured: 0.031 s
+    g = res2[:, OUT_GATE] > 0.5
+    assert g[-1] and np.max(np.abs(res2[g, OUT_K] / K - 1)) < 0.05
+
+
+def test_gate_rejects_negative_stiffness_and_outputs_are_clipped():
+    p = wrls()
+    t, d, v = push(0.01)
+    # a "spring" that pushes less the deeper it goes, and negative damping
+    x, xd, _ = contact(1.0, 0.0, 0.6, 1.0, d, v)
+    f = np.where(d > 0, 5.0 - 200.0 * d - 3.0 * v, 0.0)
+    res = estimate(p, x, xd, f)
+    inside = np.abs(f) >= p.force_threshold
+    assert np.all(res[:, OUT_GATE] == 0.0)
+    assert res[inside, 6][-1] == pytest.approx(-200.0, rel=1e-3)
+    assert res[inside, 7][-1] == pytest.approx(-3.0, rel=1e-2)
+    assert np.all(res[:, OUT_K] >= 0.0) and np.all(res[:, OUT_B] >= 0.0)
+
+
+# ---------------------------------------------------------------------------------------
+# (3) robustness: an hour of free space, ten minutes of steady contact
+# ---------------------------------------------------------------------------------------
+
+
+def test_one_hour_of_free_space():
+    K, B, xe, n = OBJECTS["object1"]
+    t, d, v = push(0.02)
+    x, xd, f = contact(K, B, xe, n, d, v)
+    p = wrls()
+    st = estimator_state(p)
+    before = st.copy()
+    run_free_space(p, st, 0, 3_600_000, DT)  # frozen: nothing moves
+    np.testing.assert_array_equal(st[:, :E.FROZEN], before[:, :E.FROZEN])
+    res = estimate(p, x, xd, f, st=st)  # then a contact: the automatic reset fires
+    onset = np.argmax(np.abs(f) >= p.force_threshold)
+    bad = np.nonzero(~converged(res, K, B, xe)[onset:800])[0]
+    assert (bad[-1] + 1) * DT < 0.5  # measured: 0.055 s, as from a fresh state
+
+
+def test_one_hour_of_free_space_with_only_the_covariance_bound():
+    """Freeze and automatic reset off: an hour of f = 0 with a moving regressor."""
+    K, B, xe, n = OBJECTS["object1"]
+    p = wrls(force_threshold=0.0, auto_reset_after=np.inf)
+    st = estimator_state(p, x0=0.5)
+    tr_max, skew = run_free_space(p, st, 0, 3_600_000, DT)
+    assert np.all(np.isfinite(st))
+    assert tr_max <= 3 * p.p0 * (1 + 1e-12)
+    assert skew == 0.0  # P is symmetric by construction, every step
+    assert np.all(np.linalg.eigvalsh(st[0, 3:12].reshape(3, 3)) > 0)
+    t, d, v = push(0.02, t_pre=1e-9)
+    x, xd, f = contact(K, B, xe, n, d, v)
+    on = np.abs(f) >= 0.2  # the freeze is off: feed the contact samples only
+    # with a reset at contact onset: as from a fresh state
+    st_reset = st.copy()
+    estimator_reset(p, st_reset, 0, x[on][0])
+    res = estimate(p, x[on], xd[on], f[on], st=st_reset)
+    assert (np.nonzero(~converged(res, K, B, xe))[0][-1] + 1) * DT < 0.5
+    # without one, an hour of f = 0 is unlearnt at the rate the bound allows: slower
+    res = estimate(p, x[on], xd[on], f[on], st=st)
+    bad = np.nonzero(~converged(res, K, B, xe))[0]
+    assert (bad[-1] + 1) * DT < 1.5  # measured: 0.99 s
+
+
+def test_without_guards_steady_contact_blows_up_the_covariance():
+    """Why guard (b) exists: at lambda = 0.9 the unexcited directions grow 1/lambda a tick."""
+    p = wrls(p_max=np.inf)
+    st = estimator_state(p, x0=0.6)
+    tr = run_const(p, st, 0, 0.61, 0.0, 5.0, 1000)  # one second of steady contact
+    assert tr > 1e40 or not np.isfinite(tr)
+
+
+def test_ten_minutes_of_steady_contact_then_a_new_object():
+    K, B, xe, n = OBJECTS["object1"]
+    p = wrls()
+    st = estimator_state(p)
+    t, d, v = push(0.02, t_fall=1e-9, t_post=0.0)
+    t, d, v = t[:900], d[:900], v[:900]  # push and hold, no release
+    x, xd, f = contact(K, B, xe, n, d, v)
+    estimate(p, x, xd, f, st=st)
+    tr_max = run_const(p, st, 0, x[-1], 0.0, f[-1], 600_000)  # 10 min, zero velocity
+    assert np.all(np.isfinite(st))
+    assert tr_max <= p.p_max * (1 + 1e-12)
+    out = np.zeros(N_OUT)
+    estimator_outputs(p, st, 0, out)
+    assert out[OUT_K] == pytest.approx(K, rel=1e-3) and out[OUT_GATE] == 1.0
+    # release, free space, then a different object on the same axis: the automatic
+    # reset at the new contact onset gives convergence within 0.5 s
+    K2, B2, xe2 = 2000.0, 20.0, 0.61
+    t2, d2, v2 = push(0.005)
+    x2, xd2, f2 = contact(K2, B2, xe2, 1.0, d2, v2)
+    res = estimate(p, x2, xd2, f2, st=st)
+    onset = np.argmax(np.abs(f2) >= p.force_threshold)
+    hold = (t2 > 0.5) & (t2 < 1.0)
+    ok = converged(res, K2, B2, xe2)
+    assert ok[hold].all()
+    assert (np.nonzero(~ok[onset:np.argmax(hold)])[0][-1] + 1) * DT < 0.5  # measured 0.08 s
+    g = res[:, OUT_GATE] > 0.5
+    assert np.max(np.abs(res[g & (np.arange(len(g)) >= onset), OUT_K] / K2 - 1)) < 0.05
+
+
+def test_without_reset_a_new_object_is_tracked_slowly():
+    """The cost of the small covariance bound: with no reset at contact onset the estimator
+    barely forgets, and a different object is not learnt within 0.5 s (measured: K^ 1588
+    instead of 2000 after 0.5 s, converged after 0.77 s), while the gate, latched since the
+    first contact, stays open: the reset at contact onset is part of the design."""
+    p = wrls(auto_reset_after=np.inf)
+    st = estimator_state(p, x0=0.6)
+    t, d, v = push(0.02)
+    x, xd, f = contact(500.0, 10.0, 0.60, 1.0, d, v)
+    estimate(p, x, xd, f, st=st)
+    t2, d2, v2 = push(0.005)
+    x2, xd2, f2 = contact(2000.0, 20.0, 0.61, 1.0, d2, v2)
+    res = estimate(p, x2, xd2, f2, st=st)
+    onset = np.argmax(np.abs(f2) >= p.force_threshold)
+    assert abs(res[onset + 500, OUT_K] / 2000.0 - 1) > 0.05
+
+
+# ---------------------------------------------------------------------------------------
+# (4) sensor noise
+# ---------------------------------------------------------------------------------------
+
+SEEDS = range(20)
+
+
+def noisy_runs(name, p, force_std=0.05, vel_std=0.0):
+    K, B, xe, n = OBJECTS[name]
+    t, d, v = push(10.0 / K)
+    x, xd, f = contact(K, B, xe, n, d, v)
+    end_hold = int(round((0.2 + 0.3 + 0.5) / DT)) - 1
+    rows = []
+    for seed in SEEDS:
+        rng = np.random.default_rng(seed)
+        fm = f + force_std * rng.standard_normal(len(f))
+        xdm = xd + vel_std * rng.standard_normal(len(f))
+        res = estimate(p, x, xdm, fm)
+        g = res[:, OUT_GATE] > 0.5
+        k_err_gate = np.max(np.abs(res[g, OUT_K] / K - 1)) if g.any() else np.nan
+        onset = np.argmax(np.abs(fm) >= p.force_threshold)
+        rows.append((k_err_gate, res[end_hold, OUT_K] / K - 1, res[end_hold, 7] - B,
+                     res[end_hold, OUT_XE] - xe, g[end_hold], (np.argmax(g) - onset) * DT,
+                     np.count_nonzero(np.diff(g.astype(int)) != 0)))
+    return np.array(rows, dtype=float)
+
+
+@pytest.mark.parametrize("name", list(OBJECTS))
+def test_force_noise(name):
+    K, B, xe, n = OBJECTS[name]
+    r = noisy_runs(name, wrls())
+    # the gate opens in every run, once, within 0.3 s of onset (measured: 0.12-0.18 s;
+    # noise-free 0.08 s)
+    assert np.all(r[:, 4] == 1.0) and np.all(r[:, 6] == 1)
+    assert np.all(r[:, 5] < 0.3)
+    # and never while K^ is more than 5 % off (measured worst over the seeds: 2.8 %, 2.2 %,
+    # 2.0 %)
+    assert np.nanmax(r[:, 0]) < 0.05
+    # at the end of the hold: K^ within 5 % (measured: sd 0.56 %, 0.39 %, 0.17 %)
+    assert np.max(np.abs(r[:, 1])) < 0.05
+    # B^ (unclipped): bias over 20 seeds, measured +0.03, +0.05, -0.15 N s/m
+    assert abs(r[:, 2].mean()) < 0.3
+    assert np.max(np.abs(r[:, 3])) < 5e-4  # x_e within 0.5 mm
+
+
+def test_paper_memory_alone_is_too_short_for_a_noisy_sensor():
+    """With the covariance bound at trace(P(0)) the estimator keeps lambda = 0.9's memory of
+    ~10 samples: K^ at the end of the hold is 11 % off (RMS over the seeds), and the gate's
+    covariance criterion rightly never opens (why p_max defaults to 10)."""
+    for name in ("object1", "object3"):
+        r = noisy_runs(name, wrls(p_max=3e4))
+        assert np.sqrt(np.mean(r[:, 1] ** 2)) > 0.05
+        assert np.all(r[:, 4] == 0.0) and np.all(r[:, 6] == 0)
+
+
+def test_velocity_noise_biases_damping_low():
+    """Errors in the regressor (velocity noise 2 mm/s) attenuate B^: measured -9 %
+    (object 1, 20 mm push) and -50 % (object 3, 5 mm push: slower, so a worse ratio of
+    velocity to noise)."""
+    for name, frac in (("object1", 0.05), ("object3", 0.3)):
+        K, B, _, _ = OBJECTS[name]
+        r = noisy_runs(name, wrls(), vel_std=0.002)
+        assert r[:, 2].mean() < -frac * B
+
+
+# ---------------------------------------------------------------------------------------
+# validation
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"forgetting": 0.0}, "forgetting"),
+        ({"forgetting": 1.01}, "forgetting"),
+        ({"p0": -1.0}, "p0"),
+        ({"p_max": 0.0}, "p_max"),
+        ({"p_max": float("nan")}, "p_max"),
+        ({"force_threshold": -0.1}, "force_threshold"),
+        ({"position_scale": 0.0}, "position_scale"),
+        ({"velocity_scale": float("inf")}, "velocity_scale"),
+        ({"k_prior": -1.0}, "k_prior"),
+        ({"gate_min_updates": 0}, "gate_min_updates"),
+        ({"gate_max_residual": 0.5, "gate_close_residual": 0.1}, "gate_close_residual"),
+        ({"auto_reset_after": 0.0}, "auto_reset_after"),
+        ({"residual_window": "long"}, "residual_window"),
+    ],
+)
+def test_validation_names_argument(kwargs, name):
+    with pytest.raises(ValueError, match=rf"^{name}: (got .* allowed range|expected)"):
+        wrls(**kwargs)
+
+
+def test_invalid_samples_are_ignored():
+    p = wrls()
+    st = estimator_state(p, x0=0.6)
+    before = st.copy()
+    for x, xd, f in ((np.nan, 0.0, 5.0), (0.61, np.inf, 5.0), (0.61, 0.0, np.nan),
+                     (0.61, 0.0, np.inf)):
+        estimator_step(p, st, 0, x, xd, f)
+    np.testing.assert_array_equal(st[:, :E.FROZEN], before[:, :E.FROZEN])
+
+
+def allocations(fn):
+    """NRT heap allocations made while ``fn()`` runs (numba's memory-system counters)."""
+    nrt = pytest.importorskip("numba.core.runtime._nrt_python")
+    if not hasattr(nrt, "memsys_enable_stats"):
+        pytest.skip("this numba has no NRT allocation counters")
+    was_on = nrt.memsys_stats_enabled()
+    nrt.memsys_enable_stats()
+    try:
+        before = nrt.memsys_get_stats_alloc()
+        fn()
+        return nrt.memsys_get_stats_alloc() - before
+    finally:
+        if not was_on:
+            nrt.memsys_disable_stats()
+
+
+@njit
+def _drive_all(p, s, out, th, n):
+    for k in range(n):
+        f = 5.0 + 0.001 * (k % 100) if k % 3 else 0.0  # excited and frozen steps
+        estimator_step(p, s, 0, 0.61 + 1e-5 * (k % 100), 0.01, f)
+        estimator_outputs(p, s, 0, out)
+        estimator_theta(p, s, 0, th)
+        E.estimator_gate(s, 0)
+        if k % 500 == 0:
+            estimator_reset(p, s, 0, 0.6)
+
+
+def test_kernels_do_not_allocate():
+    p = wrls()
+    args = (p, estimator_state(p), np.zeros(N_OUT), np.zeros(3))
+    _drive_all(*args, 1)  # compile
+    # argument unboxing costs a fixed number of allocations; the kernels add none
+    assert allocations(lambda: _drive_all(*args, 10_000)) == allocations(
+        lambda: _drive_all(*args, 1))
