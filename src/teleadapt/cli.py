@@ -35,6 +35,122 @@ def models() -> None:
         console.print()
 
 
+def _parse_sets(sets: list[str] | None) -> dict:
+    """``key.sub=value`` strings -> nested dict (values parsed as TOML: numbers, lists, strings)."""
+    import tomllib
+
+    out: dict = {}
+    for item in sets or []:
+        if "=" not in item:
+            raise typer.BadParameter(f"--set {item!r}: expected KEY=VALUE, e.g. follower.gains.kp=600")
+        key, raw = item.split("=", 1)
+        try:
+            val = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            val = raw  # a bare string
+        out[key.strip()] = val
+    return out
+
+
+def _load(spec: str, sets: list[str] | None):
+    from teleadapt.scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(spec)
+        if sets:
+            sc = sc.override(_parse_sets(sets))
+    except ScenarioError as e:
+        console.print(f"[red]error:[/red] {e}", highlight=False)
+        raise typer.Exit(2) from None
+    return sc
+
+
+@app.command()
+def presets() -> None:
+    """List the embedded scenarios (the paper's cases)."""
+    from rich.table import Table
+
+    from teleadapt.scenario import list_presets
+
+    t = Table(title="Embedded scenarios (teleadapt run NAME)")
+    t.add_column("name", style="bold")
+    t.add_column("description")
+    for name, desc in list_presets().items():
+        t.add_row(name, desc)
+    console.print(t)
+
+
+@app.command()
+def scenario(
+    spec: Annotated[str, typer.Argument(help="Preset name or TOML file.")],
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override KEY=VALUE (dotted keys).")] = None,
+) -> None:
+    """Print the fully resolved scenario as TOML (copy it to start your own)."""
+    sc = _load(spec, set_)
+    typer.echo(sc.to_toml())
+
+
+@app.command()
+def run(
+    spec: Annotated[str, typer.Argument(help="Preset name (teleadapt presets) or a scenario TOML file.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", file_okay=False,
+                                             help="Output folder (default teleadapt-out/NAME).")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override KEY=VALUE, e.g. --set duration=5.")] = None,
+    svg: Annotated[bool, typer.Option("--svg/--no-svg", help="Also write SVG figures.")] = True,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress, no table.")] = False,
+    json_: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON on stdout.")] = False,
+) -> None:
+    """Run one scenario: writes trace.npz, metrics.json, scenario.toml and the fig. 8 panels."""
+    import json
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from teleadapt.metrics import compute_metrics
+    from teleadapt.plots import fig8_panels, save_figure
+    from teleadapt.sim import build, run_built
+    from teleadapt.trace import atomic_write_text
+
+    sc = _load(spec, set_)
+    out = out or Path("teleadapt-out") / sc.name
+    out.mkdir(parents=True, exist_ok=True)
+    show = not (quiet or json_)
+    b = build(sc)
+    if show:
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True) as prog:
+            task = prog.add_task(f"{sc.name}: compiling and running {b.n_ticks} ticks", total=b.n_ticks)
+            trace = run_built(b, progress=lambda done, total: prog.update(task, completed=done))
+    else:
+        trace = run_built(b)
+    metrics = compute_metrics(trace)
+    paths = [trace.save(out / "trace.npz"),
+             atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2)),
+             atomic_write_text(out / "scenario.toml", sc.to_toml())]
+    formats = ("png", "svg") if svg else ("png",)
+    for k, fig in fig8_panels(trace).items():
+        paths += save_figure(fig, out / f"fig8{k}", formats=formats)
+    if json_:
+        typer.echo(json.dumps(metrics, indent=2))
+    elif not quiet:
+        _print_metrics(sc.name, metrics)
+        for p in paths:
+            console.print(f"  wrote {p}", markup=False, highlight=False)
+    if not metrics["finite"]:
+        console.print("[red]the run produced non-finite values[/red]")
+        raise typer.Exit(1)
+
+
+def _print_metrics(name: str, m: dict) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"metrics: {name}")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    for k, v in m.items():
+        t.add_row(k, f"{v:.6g}" if isinstance(v, float) else str(v))
+    console.print(t)
+
+
 _WORKSPACE_OUT = Path("teleadapt-out/workspace")
 
 

@@ -280,10 +280,11 @@ def test_gate_needs_several_updates():
 
 def test_gentle_touch_keeps_gate_closed_for_ten_minutes_then_push_converges():
     """SYSTEM.md sec. 6 trap: a touch that holds almost no force leaves K unidentifiable."""
-    K, B, xe, n = OBJECTS["object1"]
+    K, B, xe, n = OBJECTS["object3"]
     p = wrls()
-    # touch to 0.5 mm (0.25 N) over 50 ms, then hold still for 10 minutes
-    t, d, v = push(0.0005, t_rise=0.05, t_hold=0.1, t_fall=1e-9, t_post=0.0)
+    # touch to 0.2 mm (0.4 N, below the 0.3 mm gate range) over 50 ms, then hold still
+    assert p.gate_min_range > 0.0002
+    t, d, v = push(0.0002, t_rise=0.05, t_hold=0.1, t_fall=1e-9, t_post=0.0)
     d, v, t = d[:300], v[:300], t[:300]  # stop before the fall: still touching
     x, xd, f = contact(K, B, xe, n, d, v)
     st = estimator_state(p)
@@ -294,8 +295,8 @@ def test_gentle_touch_keeps_gate_closed_for_ten_minutes_then_push_converges():
     assert tr_max <= 3 * p.p0 + 1e-9  # P bounded by its reset value
     # now push to 20 mm: converged within 0.5 s of the start of the push
     t2, d2, v2 = push(0.02, t_pre=1e-9, t_rise=0.3, t_hold=0.5, t_fall=1e-9, t_post=0.0)
-    d2 = 0.0005 + d2 * (0.0195 / 0.02)
-    v2 = v2 * (0.0195 / 0.02)
+    d2 = 0.0002 + d2 * (0.0198 / 0.02)
+    v2 = v2 * (0.0198 / 0.02)
     x2, xd2, f2 = contact(K, B, xe, n, d2, v2)
     res2 = estimate(p, x2, xd2, f2, st=st)
     ok = converged(res2, K, B, xe)

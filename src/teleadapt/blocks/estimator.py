@@ -201,7 +201,7 @@ class WRLSParams(NamedTuple):
 def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
          b_prior: float = 0.0, position_scale: float = 0.01, velocity_scale: float = 0.1,
          force_threshold: float = 0.2, p_max: float = 10.0,
-         gate_min_updates: float = 50, gate_min_range: float = 1.0e-3,
+         gate_min_updates: float = 50, gate_min_range: float = 3.0e-4,
          gate_k_min: float = 10.0, gate_max_residual: float = 0.02,
          gate_close_residual: float = 0.1, gate_max_k_std: float = 0.01,
          residual_window: float = 20.0, residual_force_floor: float = 1.0,

@@ -1,0 +1,90 @@
+"""The selection matrix (sec. 4.2, fig. 5 b) with contact hysteresis, per object axis.
+
+Each object acts along one Cartesian axis. That axis is *free* (the follower tracks the
+mapped leader) or *constrained* (it tracks the admittance trajectory). The paper switches
+on the interaction; a program needs a rule that does not chatter and does not jump:
+
+* ``FREE -> LEARN`` when the measured force along the object's inward normal exceeds
+  ``enter_force``. The estimator is reset at the contact point (regressor origin) and
+  starts learning. No estimate is handed on yet: the
+  follower's penetration integrates the force error ``learn_rate (max(F_h, enter_force) -
+  F_e)`` (the mapped leader is deeper than the follower, so following it would overshoot;
+  holding still would never excite the estimator).
+* ``LEARN -> ADMIT`` when the estimator's confidence gate opens. The admittance model of
+  eq. 26 starts at the current penetration and the Butterworth filter at the current
+  reference position and velocity (bumpless).
+* ``LEARN/ADMIT -> FREE`` when the operator no longer pushes (force along the normal below
+  ``leave_force``) and the mapped leader has left the object (its penetration below zero):
+  then the mapped leader is where the follower is, and the switch does not jump.
+
+The state is one float per object: 0 free, 1 learning, 2 admittance.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from numba import njit
+
+__all__ = ["FREE", "LEARN", "ADMIT", "SelectionParams", "selection_params", "selection_update",
+           "EV_NONE", "EV_ENTER", "EV_TRUST", "EV_EXIT"]
+
+FREE = 0
+LEARN = 1
+ADMIT = 2
+
+EV_NONE = 0
+EV_ENTER = 1
+EV_TRUST = 2
+EV_EXIT = 3
+
+
+class SelectionParams(NamedTuple):
+    enter_force: float  # N, measured contact force along the normal that starts a contact
+    leave_force: float  # N, operator force along the normal below which a contact may end
+    learn_rate: float  # m/(N s), penetration rate per newton of force error while learning
+
+
+def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
+                     learn_rate: float = 0.01) -> SelectionParams:
+    """Hysteresis thresholds of the selection matrix (N) and the learning-phase rate."""
+    if not enter_force > 0:
+        raise ValueError(f"selection.enter_force: must be > 0 N, got {enter_force}")
+    if not leave_force >= 0:
+        raise ValueError(f"selection.leave_force: must be >= 0 N, got {leave_force}")
+    if not learn_rate >= 0:
+        raise ValueError(f"selection.learn_rate: must be >= 0 m/(N s), got {learn_rate}")
+    return SelectionParams(float(enter_force), float(leave_force), float(learn_rate))
+
+
+@njit(cache=True)
+def selection_update(p, state, f_meas_n, fh_n, leader_pen, gate):
+    """Next selection state of one object and the event that led there.
+
+    Parameters
+    ----------
+    state : int
+        Current state (FREE, LEARN, ADMIT).
+    f_meas_n : float
+        Measured environment force along the object's inward normal, N.
+    fh_n : float
+        Operator force along the inward normal (forwarded to the follower), N.
+    leader_pen : float
+        Penetration of the mapped leader beyond the current surface estimate, m.
+    gate : bool
+        Whether the estimator's confidence gate is open.
+
+    Returns
+    -------
+    (int, int)
+        New state and event code.
+    """
+    if state == FREE:
+        if f_meas_n > p.enter_force:
+            return LEARN, EV_ENTER
+        return FREE, EV_NONE
+    if fh_n < p.leave_force and leader_pen < 0.0:
+        return FREE, EV_EXIT
+    if state == LEARN and gate:
+        return ADMIT, EV_TRUST
+    return state, EV_NONE

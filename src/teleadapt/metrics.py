@@ -1,0 +1,153 @@
+"""Metrics: pure functions of a trace (docs/metrics.md says how each is computed).
+
+All positions in m, forces in N, times in s. "Contact" means the pushed object's axis is
+not free (selection state learning or admittance); "free space" means every axis is free.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from teleadapt.trace import Trace
+
+__all__ = ["compute_metrics", "contact_mask", "free_mask", "pushed_object", "steady_force_mask", "phases"]
+
+SETTLE_S = 1.0  # the robots start apart: errors count after the first second
+STEADY_S = 0.5  # the operator's force must have been constant this long
+
+
+def pushed_object(trace: Trace) -> dict | None:
+    """The object of the first push action in the trace's scenario (with its axis index)."""
+    sc = trace.scenario
+    for a in sc.get("operator", {}).get("actions", []):
+        if a.get("kind") == "push":
+            o = dict(sc["objects"][a["object"] - 1])
+            o["index"] = a["object"] - 1
+            o["axis_index"] = "xyz".index(o["axis"])
+            return o
+    return None
+
+
+def free_mask(trace: Trace) -> np.ndarray:
+    return np.all(trace["sel"] == 0, axis=1)
+
+
+def contact_mask(trace: Trace, axis: int | None = None) -> np.ndarray:
+    sel = trace["sel"]
+    if axis is None:
+        return np.any(sel > 0, axis=1)
+    return sel[:, axis] > 0
+
+
+def phases(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Start (inclusive) and end (exclusive) indices of each run of True in ``mask``."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.diff(m.astype(int))
+    return list(zip(np.where(d == 1)[0], np.where(d == -1)[0]))
+
+
+def steady_force_mask(trace: Trace, axis: int, hold_s: float = STEADY_S, rel_tol: float = 0.02,
+                      abs_tol: float = 0.01) -> np.ndarray:
+    """Admittance-contact samples where the operator's force has been constant for ``hold_s``.
+
+    "Constant": over the trailing ``hold_s`` the forwarded operator force along the axis
+    stayed within ``rel_tol`` of its magnitude (plus ``abs_tol`` N).
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    t = trace.t
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    w = max(1, int(round(hold_s / dt)))
+    f = trace["F_hf"][:, axis]
+    ok = np.zeros(len(t), bool)
+    if len(t) > w:
+        win = sliding_window_view(f, w + 1)
+        lo, hi = win.min(axis=1), win.max(axis=1)
+        ok[w:] = (hi - lo) <= rel_tol * np.abs(win).max(axis=1) + abs_tol
+    adm = trace["sel"][:, axis] == 2
+    return ok & adm & (np.abs(f) > 0.1)
+
+
+def _first(cond: np.ndarray) -> int | None:
+    i = int(np.argmax(cond)) if len(cond) else 0
+    return i if len(cond) and cond[i] else None
+
+
+def compute_metrics(trace: Trace) -> dict:
+    """The metrics of issue 4 and 5 for one trace (NaN where a quantity does not apply)."""
+    t = trace.t
+    out: dict = {}
+    after = t >= t[0] + SETTLE_S
+    free = free_mask(trace)
+    Xf, Xm, Xr = trace["X_f"], trace["X_m"], trace["X_r"]
+    e_free = np.linalg.norm(Xf - Xm, axis=1)
+    m = free & after
+    out["position_error_free_rms_m"] = float(np.sqrt(np.mean(e_free[m] ** 2))) if m.any() else math.nan
+    out["position_error_free_max_m"] = float(e_free[m].max()) if m.any() else math.nan
+    e_ref = np.linalg.norm(Xf - Xr, axis=1)
+    out["position_error_max_m"] = float(e_ref[after].max()) if after.any() else math.nan
+    contact = contact_mask(trace)
+    out["leader_follower_shift_contact_m"] = float(e_free[contact].mean()) if contact.any() else math.nan
+    out["leader_follower_shift_free_m"] = float(e_free[m].mean()) if m.any() else math.nan
+    out["contact_time_s"] = float(contact.sum() * (t[1] - t[0])) if len(t) > 1 else 0.0
+    obj = pushed_object(trace)
+    out["K_true"] = obj["stiffness"] if obj else math.nan
+    out["B_true"] = obj["damping"] if obj else math.nan
+    out["xe_true"] = obj["rest"] if obj else math.nan
+    for key in ("force_error_steady_rel", "force_error_steady_abs_N", "K_hat_contact", "B_hat_contact",
+                "xe_hat_contact", "stiffness_converge_s", "damping_converge_s", "handed_K_max_rel_error",
+                "penetration_max_m"):
+        out[key] = math.nan
+    if obj is not None:
+        a = obj["axis_index"]
+        n = obj["normal"]
+        fh = n * trace["F_hf"][:, a]
+        fe = n * trace["F_e"][:, a]
+        steady = steady_force_mask(trace, a)
+        if steady.any():
+            err = np.abs(fh[steady] - fe[steady])
+            out["force_error_steady_abs_N"] = float(err.max())
+            out["force_error_steady_rel"] = float((err / np.abs(fh[steady])).max())
+        adm = trace["sel"][:, a] == 2
+        if adm.any():
+            out["K_hat_contact"] = float(np.median(trace["K_hat"][adm, a]))
+            out["B_hat_contact"] = float(np.median(trace["B_hat"][adm, a]))
+            out["xe_hat_contact"] = float(np.median(trace["xe_hat"][adm, a]))
+            Ku = trace["K_used"][:, a]
+            ok = adm & np.isfinite(Ku)
+            if ok.any() and obj["stiffness"] > 0:
+                out["handed_K_max_rel_error"] = float(np.max(np.abs(Ku[ok] - obj["stiffness"])) / obj["stiffness"])
+        pen = n * (trace["X_f"][:, a] - obj["rest"])
+        out["penetration_max_m"] = float(max(pen.max(), 0.0))
+        # convergence: from the operator's force first exceeding 0.5 N in the first contact
+        cph = phases(contact_mask(trace, a))
+        if cph:
+            i0, i1 = cph[0]
+            k05 = _first(fh[i0:i1] > 0.5)
+            if k05 is not None:
+                s = i0 + k05
+                out["stiffness_converge_s"] = _settle_time(t, trace["K_hat"][:, a], obj["stiffness"], 0.05, 0.0, s, i1)
+                out["damping_converge_s"] = _settle_time(t, trace["B_hat"][:, a], obj["damping"], 0.20, 0.5, s, i1)
+    finite = all(np.all(np.isfinite(v[~np.isnan(v)])) for v in trace.signals.values())
+    state_ok = all(np.all(np.isfinite(trace[k])) for k in ("q_l", "qd_l", "q_f", "qd_f"))
+    out["finite"] = bool(finite and state_ok and not trace.meta.get("stopped_nonfinite", False))
+    out["ticks"] = int(trace.meta.get("ticks", len(t)))
+    out["wall_s"] = float(trace.meta.get("loop_wall_s", math.nan))
+    return out
+
+
+def _settle_time(t, est, true, rel, abs_tol, i_start, i_end) -> float:
+    """Time from ``t[i_start]`` until ``est`` stays within tolerance up to ``i_end``.
+
+    Tolerance ``max(rel |true|, abs_tol)``. NaN if it never settles.
+    """
+    tol = max(rel * abs(true), abs_tol)
+    seg = est[i_start:i_end]
+    bad = ~(np.abs(seg - true) <= tol)
+    if not len(seg) or bad[-1]:
+        return math.nan
+    last_bad = np.where(bad)[0]
+    k = 0 if len(last_bad) == 0 else last_bad[-1] + 1
+    return float(t[i_start + k] - t[i_start])

@@ -1,0 +1,448 @@
+"""Scenario files: the single source of every number a run uses.
+
+A scenario is a TOML file validated by the pydantic model :class:`Scenario`. Every field
+has the paper's value as its default (sec. 5) or, where the paper is silent, a documented
+choice (``docs/scenario.md``). The paper's cases are embedded presets
+(``teleadapt/scenarios/*.toml``); a user's file may name one in ``extends`` and override
+any subset of it. Unknown keys, wrong types and out-of-range values are errors that name
+the key and the allowed range, raised before anything runs.
+
+Frames: follower positions are in the PUMA560 base frame (x forward, z up, origin at the
+shoulder, ``d1 = 0``); the operator's waypoints are given there too and mapped back to the
+leader with the inverse of eq. 9.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "list_presets",
+    "preset_path",
+    "deep_merge",
+]
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+NonNeg = Annotated[float, Field(ge=0.0)]
+Pos = Annotated[float, Field(gt=0.0)]
+NonNeg3 = Union[NonNeg, Annotated[list[NonNeg], Field(min_length=3, max_length=3)]]
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+class ScenarioError(ValueError):
+    """A scenario file or dictionary that does not validate; the message names the key."""
+
+
+class _M(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class Gains(_M):
+    """Joint-space PID gains of eq. 11/29 (diagonal), s^-2, s^-1, s^-3."""
+
+    kp: NonNeg3 = Field(description="proportional gain K_p (1/s^2)")
+    kv: NonNeg3 = Field(description="derivative gain K_v (1/s)")
+    ki: NonNeg3 = Field(0.0, description="integral gain K_i (1/s^3)")
+
+
+class Perturbation(_M):
+    """What the plant has and the nominal model does not know (sec. 5 'modeling uncertainties')."""
+
+    payload_kg: float = Field(0.0, ge=0.0, le=100.0, description="point mass at the flange, kg")
+    viscous: NonNeg3 = Field(0.0, description="joint viscous friction, N m s/rad")
+    coulomb: NonNeg3 = Field(0.0, description="joint Coulomb friction, N m")
+    friction_smoothing: float = Field(0.01, gt=0.0, le=10.0, description="tanh velocity scale of the Coulomb sign, rad/s")
+    mass_scale: float = Field(1.0, gt=0.0, le=10.0, description="scale of every link mass and inertia of the plant")
+
+
+class Compensator(_M):
+    """Neural compensator of eq. 16-25 (12 inputs, one hidden layer, 3 outputs)."""
+
+    enabled: bool = Field(False, description="whether the compensator acts and learns")
+    hidden: int = Field(9, ge=1, le=1000, description="hidden units")
+    eta: float = Field(0.008, ge=0.0, le=10.0, description="learning rate")
+    mu: float = Field(0.0, ge=0.0, lt=1.0, description="momentum")
+    kp: NonNeg3 = Field(description="output gain K_N,p")
+    ki: NonNeg3 = Field(description="output gain K_N,i")
+    error: Literal["printed", "classic"] = Field("printed", description="E = Phi - tau_N (eq. 19) or E = Phi")
+    integral: Literal["sum", "time"] = Field("sum", description="integral of tau_N as a per-tick sum or a time integral")
+    init_scale: float = Field(1.0, ge=0.0, le=100.0, description="initial hidden-weight scale")
+    output_init_scale: float = Field(0.1, ge=0.0, le=100.0, description="initial output-weight scale")
+    velocity_range: Pos = Field(1.0, description="joint speed that maps to input 1 (rad/s)")
+    accel_range: Pos = Field(20.0, description="joint acceleration that maps to input 1 (rad/s^2)")
+    force_range: Pos = Field(5.0, description="force that maps to input 1 (N)")
+
+
+class Stops(_M):
+    """Mechanical stops at the joint ranges, modelled as stiff spring-dampers."""
+
+    stiffness: NonNeg = Field(description="N m/rad")
+    damping: NonNeg = Field(description="N m s/rad")
+
+
+class Leader(_M):
+    """The PHANTOM Omni and its controller (eq. 10-12)."""
+
+    motor_inertia: bool = True
+    q0: Vec3 = Field([0.0, 0.25, 0.75], description="start posture (q1, q2, q3 absolute), rad")
+    gains: Gains = Gains(kp=400.0, kv=0.1, ki=0.0)
+    accel_feedforward: bool = Field(False, description="feed the follower's acceleration forward (eq. 11); off: it closes an algebraic loop with eq. 29")
+    perturbation: Perturbation = Perturbation()
+    compensator: Compensator = Compensator(kp=5.0, ki=0.07)
+    stops: Stops = Stops(stiffness=5.0, damping=0.05)
+
+
+class Follower(_M):
+    """The PUMA560 (first 3 joints, wrist locked) and its controller (eq. 28-30)."""
+
+    motor_inertia: bool = True
+    q0: Vec3 = Field([0.0, -0.5, 2.2], description="start posture, rad (table 1 ranges)")
+    gains: Gains = Gains(kp=800.0, kv=40.0, ki=0.0)
+    perturbation: Perturbation = Perturbation()
+    compensator: Compensator = Compensator(kp=1.5, ki=0.01)
+    stops: Stops = Stops(stiffness=2000.0, damping=50.0)
+
+
+class MappingCfg(_M):
+    """Workspace mapping of eq. 9 and the forwarded force."""
+
+    scale: Annotated[list[Pos], Field(min_length=3, max_length=3)] = [2.8, 2.9, 4.3]
+    translation: Vec3 = [0.0, 0.0, 0.0]
+    delta: float = Field(0.0, ge=-np.pi, le=np.pi, description="rotation about z, rad")
+    force_scale: float = Field(1.0, gt=0.0, le=1000.0, description="factor on F_h sent to the follower")
+
+
+class Move(_M):
+    kind: Literal["move"] = "move"
+    t0: NonNeg = Field(description="start, s")
+    t1: NonNeg = Field(description="end, s")
+    target: Vec3 = Field(description="where the follower should go, PUMA560 base frame, m")
+
+
+class Push(_M):
+    kind: Literal["push"] = "push"
+    t0: NonNeg
+    t1: NonNeg
+    object: int = Field(ge=1, description="object number (1-based, as in eq. 49-51)")
+    profile: list[Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(
+        description="target force knots [t (s, from t0), F (N)], cosine ramps between them", min_length=1)
+
+
+class Operator(_M):
+    """The operator: arm impedance (eq. 1) and the session script."""
+
+    kh: NonNeg3 = Field(160.0, description="arm stiffness K_h, N/m")
+    bh: NonNeg3 = Field(5.0, description="arm damping B_h, N s/m")
+    gain: float = Field(0.4, gt=0.0, le=100.0, description="push depth rate per newton of force error, m/(N s)")
+    vmax: float = Field(0.1, gt=0.0, le=10.0, description="push depth rate limit (leader frame), m/s")
+    approach_speed: float = Field(0.01, gt=0.0, le=10.0, description="push depth rate limit until contact is felt (leader frame), m/s")
+    touch_force: float = Field(0.15, ge=0.0, le=100.0, description="force along the normal at which the operator feels contact, N")
+    actions: list[Annotated[Union[Move, Push], Field(discriminator="kind")]] = []
+
+
+class Obj(_M):
+    """One unilateral spring-damper object (eq. 4)."""
+
+    name: str = ""
+    axis: Literal["x", "y", "z"]
+    normal: Literal[1, -1] = Field(description="+1: the object lies beyond rest on the positive side")
+    rest: float = Field(ge=-10.0, le=10.0, description="surface position x_e, m")
+    stiffness: float = Field(ge=0.0, le=1e7, description="K, N/m")
+    damping: float = Field(0.0, ge=0.0, le=1e6, description="B, N s/m")
+    lateral: dict[Literal["x", "y", "z"], Annotated[list[float], Field(min_length=2, max_length=2)]] = {}
+
+
+class Sensor(_M):
+    noise_std: float = Field(0.0, ge=0.0, le=100.0, description="force sensor noise standard deviation, N")
+
+
+class Estimator(_M):
+    """WRLS of eq. 42-48 (paper: P(0) = 10000, theta(0) = 0, lambda = 0.90)."""
+
+    forgetting: float = Field(0.90, gt=0.0, le=1.0)
+    p0: float = Field(1.0e4, gt=0.0, le=1e12)
+    position_scale: float = Field(0.01, gt=0.0, le=10.0, description="regressor scale of the penetration, m")
+    velocity_scale: float = Field(0.1, gt=0.0, le=100.0, description="regressor scale of the velocity, m/s")
+    force_threshold: float = Field(0.2, ge=0.0, le=100.0, description="freeze below this |force|, N")
+    p_max: float = Field(10.0, gt=0.0, description="covariance trace bound")
+    gate_min_updates: int = Field(50, ge=1)
+    gate_min_range: float = Field(3.0e-4, ge=0.0, le=1.0, description="penetration range needed before the gate opens, m")
+    gate_k_min: float = Field(10.0, ge=0.0, description="N/m")
+    gate_max_residual: float = Field(0.02, gt=0.0)
+    gate_close_residual: float = Field(0.1, gt=0.0)
+    gate_max_k_std: float = Field(0.01, gt=0.0)
+
+
+class Filter(_M):
+    """Butterworth of eq. 27."""
+
+    order: int = Field(3, ge=1, le=8)
+    cutoff_hz: float = Field(8.0, gt=0.0, le=1000.0)
+    method: Literal["zoh", "bilinear"] = "zoh"
+
+
+class Limiter(_M):
+    x_max: float = Field(0.05, gt=0.0, le=1.0, description="largest commanded penetration, m")
+    v_max: float = Field(0.25, gt=0.0, le=10.0, description="largest commanded penetration speed, m/s")
+
+
+class Selection(_M):
+    enter_force: float = Field(0.3, gt=0.0, le=100.0, description="measured force that starts a contact, N")
+    leave_force: float = Field(0.1, ge=0.0, le=100.0, description="operator force below which a contact may end, N")
+    learn_rate: float = Field(0.01, ge=0.0, le=10.0, description="penetration rate per newton of force error before the estimate is trusted, m/(N s); 0 holds the penetration")
+
+
+class Channel(_M):
+    delay_s: float = Field(0.0, ge=0.0, le=10.0, description="one-way delay of both channels, s (paper: 0)")
+
+
+class Scenario(_M):
+    """A complete, validated run description."""
+
+    name: str = "custom"
+    description: str = ""
+    extends: str | None = Field(None, description="preset this file overrides")
+    duration: float = Field(12.0, gt=0.0, le=1.0e6, description="s")
+    dt: float = Field(1.0e-3, gt=0.0, le=0.01, description="control period, s")
+    substeps: int = Field(1, ge=1, le=100, description="plant integration sub-steps per tick")
+    seed: int = Field(0, ge=0, description="seeds the compensators' weights and the sensor noise")
+    record_every: int = Field(1, ge=1, description="record every n-th tick")
+    leader: Leader = Leader()
+    follower: Follower = Follower()
+    mapping: MappingCfg = MappingCfg()
+    operator: Operator = Operator()
+    objects: list[Obj] = []
+    sensor: Sensor = Sensor()
+    estimator: Estimator = Estimator()
+    filter: Filter = Filter()
+    limiter: Limiter = Limiter()
+    selection: Selection = Selection()
+    channel: Channel = Channel()
+
+    @model_validator(mode="after")
+    def _check_actions(self):
+        last = -np.inf
+        for i, a in enumerate(self.operator.actions):
+            where = f"operator.actions[{i}]"
+            if not a.t1 > a.t0:
+                raise ValueError(f"{where}: t1 ({a.t1}) must be after t0 ({a.t0})")
+            if a.t0 < last - 1e-12:
+                raise ValueError(f"{where}: starts at {a.t0} s, before the previous action ends at {last} s")
+            last = a.t1
+            if isinstance(a, Push):
+                if a.object > len(self.objects):
+                    raise ValueError(f"{where}.object: {a.object} but the scenario has {len(self.objects)} objects "
+                                     f"(allowed 1..{len(self.objects)})")
+                ts = [k[0] for k in a.profile]
+                if any(t2 <= t1 for t1, t2 in zip(ts, ts[1:])):
+                    raise ValueError(f"{where}.profile: knot times must increase")
+        axes = [o.axis for o in self.objects]
+        if len(set(axes)) != len(axes):
+            raise ValueError("objects: at most one object per axis (the selection matrix is per axis)")
+        return self
+
+    @field_validator("objects")
+    @classmethod
+    def _names(cls, v):
+        for i, o in enumerate(v):
+            if not o.name:
+                o.name = f"object {i + 1}"
+        return v
+
+    # ------------------------------------------------------------------ helpers
+    def to_dict(self) -> dict:
+        return self.model_dump(mode="json")
+
+    def to_toml(self) -> str:
+        return _to_toml(self.to_dict())
+
+    def override(self, changes: dict) -> "Scenario":
+        """A new scenario with ``changes`` (a nested dict, or dotted keys) merged over this one."""
+        return scenario_from_dict(deep_merge(self.to_dict(), _undot(changes)), source="override")
+
+
+# --------------------------------------------------------------------------------------
+# loading
+# --------------------------------------------------------------------------------------
+
+
+def _presets_dir():
+    return resources.files("teleadapt") / "scenarios"
+
+
+def list_presets() -> dict[str, str]:
+    """Embedded presets: name -> description."""
+    out = {}
+    for entry in sorted(_presets_dir().iterdir(), key=lambda e: e.name):
+        if entry.name.endswith(".toml"):
+            data = tomllib.loads(entry.read_text())
+            out[entry.name[:-5]] = data.get("description", "")
+    return out
+
+
+def preset_path(name: str):
+    p = _presets_dir() / f"{name}.toml"
+    if not p.is_file():
+        raise ScenarioError(f"unknown preset {name!r}; available: {', '.join(list_presets())}")
+    return p
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    """``over`` merged into a copy of ``base`` (tables merge, everything else replaces)."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _undot(d: dict) -> dict:
+    out: dict = {}
+    for k, v in d.items():
+        parts = k.split(".")
+        cur = out
+        for p in parts[:-1]:
+            cur = cur.setdefault(p, {})
+        cur[parts[-1]] = _undot(v) if isinstance(v, dict) else v
+    return out
+
+
+def _format_error(e: ValidationError, source: str) -> str:
+    lines = [f"{source}: invalid scenario"]
+    for err in e.errors():
+        loc = ".".join(str(x) for x in err["loc"] if not (isinstance(x, str) and x in ("move", "push")))
+        msg = err["msg"]
+        ctx = err.get("ctx") or {}
+        rng = []
+        for key, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+            if key in ctx:
+                rng.append(f"{sym} {ctx[key]}")
+        extra = f" (allowed: {' and '.join(rng)})" if rng else ""
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key; check the spelling against docs/scenario.md"
+        got = err.get("input")
+        gots = "" if isinstance(got, (dict, list)) or got is None else f", got {got!r}"
+        lines.append(f"  {loc or '<root>'}: {msg}{extra}{gots}")
+    return "\n".join(lines)
+
+
+def _resolve_extends(data: dict, source: str, depth: int = 0) -> dict:
+    base_name = data.get("extends")
+    if not base_name:
+        return data
+    if depth > 8:
+        raise ScenarioError(f"{source}: 'extends' chain too deep")
+    try:
+        base = tomllib.loads(preset_path(base_name).read_text())
+    except ScenarioError as e:
+        raise ScenarioError(f"{source}: extends: {e}") from None
+    base = _resolve_extends(base, base_name, depth + 1)
+    merged = deep_merge(base, {k: v for k, v in data.items()})
+    return merged
+
+
+def scenario_from_dict(data: dict, *, source: str = "<dict>") -> Scenario:
+    """Validate a nested dict (TOML's shape) into a :class:`Scenario`."""
+    data = _resolve_extends(data, source)
+    try:
+        sc = Scenario.model_validate(data)
+    except ValidationError as e:
+        raise ScenarioError(_format_error(e, source)) from None
+    check_reachability(sc, source=source)
+    return sc
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A preset by name (``teleadapt presets``) or a TOML file path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"{p}: no such scenario file")
+        try:
+            data = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise ScenarioError(f"{p}: not valid TOML: {e}") from None
+        return scenario_from_dict(data, source=str(p))
+    data = tomllib.loads(preset_path(str(name_or_path)).read_text())
+    return scenario_from_dict(data, source=f"preset {name_or_path}")
+
+
+def check_reachability(sc: Scenario, *, source: str = "<scenario>") -> None:
+    """Start postures inside the joint ranges; move targets inside both workspaces."""
+    from teleadapt.robots import omni, puma560
+    from teleadapt.workspace import Mapping
+
+    leader, follower = omni(), puma560().locked(3)
+    if not leader.within_limits(sc.leader.q0):
+        raise ScenarioError(f"{source}: leader.q0 {sc.leader.q0} lies outside the Omni's joint ranges "
+                            f"{np.round(leader.qlim, 3).tolist()} (and q3 - q2 in [-0.81, 1.25] rad)")
+    if not follower.within_limits(sc.follower.q0):
+        raise ScenarioError(f"{source}: follower.q0 {sc.follower.q0} lies outside the PUMA560's table 1 ranges "
+                            f"{np.round(np.degrees(follower.qlim), 1).tolist()} deg")
+    m = Mapping(scale=sc.mapping.scale, translation=sc.mapping.translation, delta=sc.mapping.delta)
+    for i, a in enumerate(sc.operator.actions):
+        if isinstance(a, Move):
+            p = np.asarray(a.target, float)
+            rf = follower.ikine(p, follower.qlim.mean(axis=1), report=True)
+            rl = leader.ikine(m.inverse(p), np.array([0.0, 0.5, 0.9]), report=True)
+            bad = [name for name, r in (("the PUMA560's", rf), ("the Omni's (mapped back by eq. 9)", rl)) if not r.ok]
+            if bad:
+                raise ScenarioError(
+                    f"{source}: operator.actions[{i}].target {a.target} m lies outside {' and '.join(bad)} "
+                    "workspace; choose a point both arms reach (teleadapt workspace shows them)")
+
+
+# --------------------------------------------------------------------------------------
+# TOML writing (for traces and reports; tomllib only reads)
+# --------------------------------------------------------------------------------------
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if v is None:
+        return '""'
+    raise TypeError(type(v))
+
+
+def _to_toml(d: dict, prefix: str = "") -> str:
+    lines, tables, arrays = [], [], []
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict) and k != "lateral":
+            tables.append((k, v))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            arrays.append((k, v))
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    out = "\n".join(lines)
+    for k, v in tables:
+        name = f"{prefix}{k}"
+        out += f"\n\n[{name}]\n" + _to_toml(v, name + ".")
+    for k, items in arrays:
+        name = f"{prefix}{k}"
+        for it in items:
+            out += f"\n\n[[{name}]]\n" + _to_toml(it, name + ".")
+    return out.strip() + "\n"

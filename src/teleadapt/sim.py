@@ -1,0 +1,212 @@
+"""From a scenario to a trace: build the models, pack the loop, run it.
+
+>>> from teleadapt.scenario import load_scenario
+>>> from teleadapt.sim import simulate
+>>> trace = simulate(load_scenario("paper-ideal-object1"))
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from teleadapt import __version__
+from teleadapt.blocks import compensator as nnc
+from teleadapt.blocks.admittance import admittance, admittance_state
+from teleadapt.blocks.environment import environment
+from teleadapt.blocks.estimator import estimator_state, wrls
+from teleadapt.blocks.filters import butterworth, butterworth_state, limiter
+from teleadapt.blocks.operator import operator_params, operator_state
+from teleadapt.blocks.selection import selection_params
+from teleadapt.loop import CHANNELS, N_REC, LoopParams, LoopState, advance, channel_index, make_state
+from teleadapt.robots import DHArm, omni, puma560
+from teleadapt.scenario import Move, Push, Scenario
+from teleadapt.trace import Trace
+from teleadapt.workspace import Mapping
+
+__all__ = ["Built", "build", "simulate", "models", "run_built"]
+
+
+def _vec3(x) -> np.ndarray:
+    return np.broadcast_to(np.asarray(x, float), (3,)).copy()
+
+
+def _perturbed(arm: DHArm, p) -> DHArm:
+    """The plant: the nominal arm plus what the controller does not know."""
+    if p.mass_scale != 1.0:
+        arm = replace(arm, m=arm.m * p.mass_scale, inertia_com=arm.inertia_com * p.mass_scale)
+    if p.payload_kg > 0:
+        arm = arm.payload(p.payload_kg)
+    v, c = _vec3(p.viscous), _vec3(p.coulomb)
+    if np.any(v > 0) or np.any(c > 0):
+        arm = arm.with_friction(v, c, smoothing=p.friction_smoothing)
+    return arm
+
+
+def models(sc: Scenario) -> dict[str, DHArm]:
+    """The four arm models of a scenario: leader and follower, plant and nominal."""
+    l_nom = omni(motor_inertia=sc.leader.motor_inertia)
+    f_nom = puma560(motor_inertia=sc.follower.motor_inertia).locked(3)
+    return {
+        "leader_nominal": l_nom,
+        "leader_plant": _perturbed(l_nom, sc.leader.perturbation),
+        "follower_nominal": f_nom,
+        "follower_plant": _perturbed(f_nom, sc.follower.perturbation),
+    }
+
+
+def mapping_of(sc: Scenario) -> Mapping:
+    return Mapping(scale=sc.mapping.scale, translation=sc.mapping.translation, delta=sc.mapping.delta)
+
+
+def _nn(cfg, arm: DHArm, side: str, dt: float, seed: int):
+    """Compensator parameters and state; inputs scaled to [-1, 1] over physical ranges."""
+    qlo, qhi = arm.qlim[:, 0], arm.qlim[:, 1]
+    vr, ar, fr = cfg.velocity_range, cfg.accel_range, cfg.force_range
+    if side == "leader":  # q_l, qd_l, qdd_l, F_h (eq. 15)
+        lo = np.concatenate([qlo, -vr * np.ones(3), -ar * np.ones(3), -fr * np.ones(3)])
+        hi = np.concatenate([qhi, vr * np.ones(3), ar * np.ones(3), fr * np.ones(3)])
+    else:  # q_f, qd_f, q_target, F_e (eq. 33)
+        lo = np.concatenate([qlo, -vr * np.ones(3), qlo, -fr * np.ones(3)])
+        hi = np.concatenate([qhi, vr * np.ones(3), qhi, fr * np.ones(3)])
+    offset, scale = nnc.scaling_from_ranges(lo, hi)
+    p = nnc.compensator_params(
+        n_hidden=cfg.hidden, eta=cfg.eta, mu=cfg.mu, offset=offset, scale=scale,
+        k_p=_vec3(cfg.kp), k_i=_vec3(cfg.ki), error=cfg.error, integral=cfg.integral, dt=dt,
+        enabled=cfg.enabled,
+    )
+    s = nnc.compensator_state(p, seed, init_scale=cfg.init_scale, output_init_scale=cfg.output_init_scale)
+    return p, s
+
+
+@dataclass
+class Built:
+    """A scenario packed for the compiled loop."""
+
+    scenario: Scenario
+    params: LoopParams
+    state: LoopState
+    n_ticks: int
+    models: dict
+    mapping: Mapping
+
+
+def build(sc: Scenario) -> Built:
+    """Pack a validated scenario into loop parameters and a fresh state."""
+    dt = sc.dt
+    mods = models(sc)
+    l_nom, l_pl, f_nom, f_pl = mods["leader_nominal"], mods["leader_plant"], mods["follower_nominal"], mods["follower_plant"]
+    mp = mapping_of(sc)
+    R, S, T = mp.packed()
+    objs = [dict(axis="xyz".index(o.axis), normal=o.normal, rest=o.rest, stiffness=o.stiffness,
+                 damping=o.damping, lateral={"xyz".index(k): tuple(v) for k, v in o.lateral.items()},
+                 name=o.name) for o in sc.objects]
+    env = environment(objs)
+    # operator: start where the leader is; targets and normals mapped back to the leader frame
+    ql0 = np.asarray(sc.leader.q0, float)
+    qf0 = np.asarray(sc.follower.q0, float)
+    x0 = l_nom.fkine(ql0)
+    actions = []
+    for a in sc.operator.actions:
+        if isinstance(a, Move):
+            actions.append(dict(kind="move", t0=a.t0, t1=a.t1, target=mp.inverse(np.asarray(a.target, float))))
+        else:
+            o = sc.objects[a.object - 1]
+            nf = np.zeros(3)
+            nf["xyz".index(o.axis)] = o.normal
+            nl = mp.inverse_rate(nf)
+            actions.append(dict(kind="push", t0=a.t0, t1=a.t1, normal=nl / np.linalg.norm(nl), profile=a.profile))
+    op = operator_params(kh=sc.operator.kh, bh=sc.operator.bh, actions=actions, x0=x0,
+                         gain=sc.operator.gain, vmax=sc.operator.vmax,
+                         approach_speed=sc.operator.approach_speed, touch_force=sc.operator.touch_force)
+    e = sc.estimator
+    est = wrls(forgetting=e.forgetting, p0=e.p0, position_scale=e.position_scale, velocity_scale=e.velocity_scale,
+               force_threshold=e.force_threshold, p_max=e.p_max, gate_min_updates=e.gate_min_updates,
+               gate_min_range=e.gate_min_range, gate_k_min=e.gate_k_min, gate_max_residual=e.gate_max_residual,
+               gate_close_residual=e.gate_close_residual, gate_max_k_std=e.gate_max_k_std,
+               auto_reset_after=np.inf)
+    bw = butterworth(sc.filter.order, sc.filter.cutoff_hz, dt, method=sc.filter.method)
+    lim = limiter(sc.limiter.x_max, sc.limiter.v_max)
+    sel = selection_params(enter_force=sc.selection.enter_force, leave_force=sc.selection.leave_force,
+                           learn_rate=sc.selection.learn_rate)
+    nl_p, nl_s = _nn(sc.leader.compensator, l_nom, "leader", dt, 2 * sc.seed + 1)
+    nf_p, nf_s = _nn(sc.follower.compensator, f_nom, "follower", dt, 2 * sc.seed + 2)
+    lq, lc, ll = l_nom.limits
+    fq, fc, fl = f_nom.limits
+    delay = int(round(sc.channel.delay_s / dt))
+    P = LoopParams(
+        dt=dt, substeps=sc.substeps, delay=delay,
+        l_plant=l_pl.chain, l_nom=l_nom.chain, l_same=l_pl is l_nom, l_ik_kind=l_nom.ik_kind,
+        l_ik_params=l_nom.ik_params, l_qlim=lq, l_coupled=lc, l_clim=ll,
+        l_kp=_vec3(sc.leader.gains.kp), l_kv=_vec3(sc.leader.gains.kv), l_ki=_vec3(sc.leader.gains.ki),
+        l_accel_ff=sc.leader.accel_feedforward, l_stop_k=sc.leader.stops.stiffness, l_stop_b=sc.leader.stops.damping,
+        l_det_min=2e-4, l_lam_max=0.01, l_nn=nl_p,
+        f_plant=f_pl.chain, f_nom=f_nom.chain, f_same=f_pl is f_nom, f_ik_kind=f_nom.ik_kind,
+        f_ik_params=f_nom.ik_params, f_qlim=fq, f_coupled=fc, f_clim=fl,
+        f_kp=_vec3(sc.follower.gains.kp), f_kv=_vec3(sc.follower.gains.kv), f_ki=_vec3(sc.follower.gains.ki),
+        f_stop_k=sc.follower.stops.stiffness, f_stop_b=sc.follower.stops.damping,
+        f_det_min=5e-3, f_lam_max=0.05, f_nn=nf_p,
+        map_R=R, map_S=S, map_T=T, force_scale=sc.mapping.force_scale,
+        op=op, external_intent=False,
+        env=env, noise_std=sc.sensor.noise_std, seed=sc.seed,
+        est=est, adm=admittance(dt), bw=bw, lim=lim, sel=sel,
+    )
+    state = make_state(P, ql0=ql0, qdl0=np.zeros(3), qf0=qf0, qdf0=np.zeros(3), op_state=operator_state(op),
+                       est_state=estimator_state(est, 0.0), adm_state=admittance_state(), bw_state=butterworth_state(bw),
+                       nn_l=nl_s, nn_f=nf_s)
+    n_ticks = int(round(sc.duration / dt))
+    return Built(sc, P, state, n_ticks, mods, mp)
+
+
+def run_built(b: Built, *, progress=None, chunk: int = 20_000) -> Trace:
+    """Run a built scenario to its end and return the trace.
+
+    ``progress(done_ticks, total_ticks)`` is called between compiled chunks if given.
+    """
+    every = b.scenario.record_every
+    n_rows = (b.n_ticks + every - 1) // every
+    rec = np.full((n_rows, N_REC), np.nan)
+    pos = 0
+    done = 0
+    wall = 0.0
+    while done < b.n_ticks:
+        n = min(chunk, b.n_ticks - done)
+        t0 = time.perf_counter()
+        pos = advance(b.params, b.state, rec, n, every, pos)
+        wall += time.perf_counter() - t0
+        done += n
+        if progress is not None:
+            progress(done, b.n_ticks)
+        if b.state.flags[0]:
+            break
+    rec = rec[:pos]
+    idx = channel_index()
+    signals = {}
+    units = {}
+    desc = {}
+    for name, w, unit, d in CHANNELS:
+        col = rec[:, idx[name]]
+        signals[name] = col[:, 0].copy() if w == 1 else col.copy()
+        units[name] = unit
+        desc[name] = d
+    # time first
+    order = ["t"] + [k for k in signals if k != "t"]
+    signals = {k: signals[k] for k in order}
+    meta = {
+        "ticks": int(b.state.tick[0]),
+        "loop_wall_s": wall,
+        "ticks_per_s": int(b.state.tick[0]) / wall if wall > 0 else float("nan"),
+        "stopped_nonfinite": bool(b.state.flags[0]),
+        "teleadapt": __version__,
+        "dt": b.scenario.dt,
+        "record_every": every,
+    }
+    return Trace(signals, units, desc, b.scenario.to_dict(), meta)
+
+
+def simulate(sc: Scenario, *, progress=None) -> Trace:
+    """Build and run a scenario; the loop's compilation (first call only) is not timed."""
+    b = build(sc)
+    return run_built(b, progress=progress)
