@@ -18,10 +18,14 @@ _STAMP = "teleadapt-sources.sha256"
 
 
 def source_hash() -> str:
+    """Hash of every package module that defines compiled kernels (``@njit``)."""
     h = hashlib.sha256()
     for p in sorted(_PKG.rglob("*.py")):
+        data = p.read_bytes()
+        if b"@njit" not in data:
+            continue
         h.update(str(p.relative_to(_PKG)).encode())
-        h.update(p.read_bytes())
+        h.update(data)
     return h.hexdigest()
 
 
