@@ -222,6 +222,23 @@ def _write_json(data: dict, path: Path) -> Path:
     return path
 
 
+def _register_extensions() -> None:
+    """Commands that live beside their library code (each module has ``register(app, console)``)."""
+    import importlib
+
+    for name in ("teleadapt.reproduce", "teleadapt.viz.commands"):
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name not in (name, name.rsplit(".", 1)[0]):
+                raise
+            continue
+        mod.register(app, console)
+
+
+_register_extensions()
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 
