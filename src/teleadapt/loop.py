@@ -184,6 +184,7 @@ class LoopParams(NamedTuple):
     l_det_min: float
     l_lam_max: float
     l_nn: nnc.CompensatorParams
+    l_phi_edd: float  # 1: training signal of eq. 14 with e''; 0: the feedback command only
     # follower: PUMA560
     f_plant: dh.Chain
     f_nom: dh.Chain
@@ -201,6 +202,7 @@ class LoopParams(NamedTuple):
     f_det_min: float
     f_lam_max: float
     f_nn: nnc.CompensatorParams
+    f_phi_edd: float
     # channel (eq. 9)
     map_R: np.ndarray
     map_S: np.ndarray
@@ -528,7 +530,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         for i in range(3):
             v[V.e_f, i] = v[V.q_ft, i] - v[V.q_f, i]
             v[V.t3, i] = v[V.qd_ft, i] - v[V.qd_f, i]  # e'
-            v[V.t4, i] = v[V.qdd_ft, i] - v[V.qdd_f, i]  # e''
+            v[V.t4, i] = P.f_phi_edd * (v[V.qdd_ft, i] - v[V.qdd_f, i])  # e''
             S.f_ei[i] += v[V.e_f, i] * dt
         training_signal(v[V.t4], v[V.e_f], v[V.t3], S.f_ei, P.f_kp, P.f_kv, P.f_ki, v[V.Phi_f])
         for i in range(3):
@@ -564,7 +566,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         for i in range(3):
             v[V.e_l, i] = v[V.q_lt, i] - v[V.q_l, i]
             v[V.t3, i] = v[V.qd_lt, i] - v[V.qd_l, i]
-            v[V.t4, i] = v[V.qdd_lt, i] - v[V.qdd_l, i]
+            v[V.t4, i] = P.l_phi_edd * (v[V.qdd_lt, i] - v[V.qdd_l, i])
             S.l_ei[i] += v[V.e_l, i] * dt
             v[V.t5, i] = v[V.qdd_lt, i] if P.l_accel_ff else 0.0
         training_signal(v[V.t4], v[V.e_l], v[V.t3], S.l_ei, P.l_kp, P.l_kv, P.l_ki, v[V.Phi_l])

@@ -56,6 +56,22 @@ class Gains(_M):
     ki: NonNeg3 = Field(0.0, description="integral gain K_i (1/s^3)")
 
 
+class LeaderGains(Gains):
+    """Leader PID gains, sec. 5: K_p,l = 400 I, K_v,l = 0.1 I, K_i,l = 0."""
+
+    kp: NonNeg3 = 400.0
+    kv: NonNeg3 = 0.1
+    ki: NonNeg3 = 0.0
+
+
+class FollowerGains(Gains):
+    """Follower PID gains, sec. 5: K_p,f = 800 I, K_v,f = 40 I, K_i,f = 0."""
+
+    kp: NonNeg3 = 800.0
+    kv: NonNeg3 = 40.0
+    ki: NonNeg3 = 0.0
+
+
 class Perturbation(_M):
     """What the plant has and the nominal model does not know (sec. 5 'modeling uncertainties')."""
 
@@ -76,6 +92,9 @@ class Compensator(_M):
     kp: NonNeg3 = Field(description="output gain K_N,p")
     ki: NonNeg3 = Field(description="output gain K_N,i")
     error: Literal["printed", "classic"] = Field("printed", description="E = Phi - tau_N (eq. 19) or E = Phi")
+    training: Literal["printed", "feedback"] = Field(
+        "printed", description="Phi of eq. 14/32 with the error acceleration e'' ('printed') or the feedback "
+                               "command K_p e + K_v e' + K_i int e only ('feedback', Kawato's feedback-error learning)")
     integral: Literal["sum", "time"] = Field("sum", description="integral of tau_N as a per-tick sum or a time integral")
     init_scale: float = Field(1.0, ge=0.0, le=100.0, description="initial hidden-weight scale")
     output_init_scale: float = Field(0.1, ge=0.0, le=100.0, description="initial output-weight scale")
@@ -91,16 +110,42 @@ class Stops(_M):
     damping: NonNeg = Field(description="N m s/rad")
 
 
+class LeaderCompensator(Compensator):
+    """Leader NNC, sec. 5: K_Nl,p = 5, K_Nl,i = 0.07 (training: see docs/compensator.md)."""
+
+    kp: NonNeg3 = 5.0
+    ki: NonNeg3 = 0.07
+    training: Literal["printed", "feedback"] = "feedback"
+    integral: Literal["sum", "time"] = "time"
+
+
+class FollowerCompensator(Compensator):
+    """Follower NNC, sec. 5: K_Nf,p = 1.5, K_Nf,i = 0.01."""
+
+    kp: NonNeg3 = 1.5
+    ki: NonNeg3 = 0.01
+
+
+class LeaderStops(Stops):
+    stiffness: NonNeg = 5.0
+    damping: NonNeg = 0.05
+
+
+class FollowerStops(Stops):
+    stiffness: NonNeg = 2000.0
+    damping: NonNeg = 50.0
+
+
 class Leader(_M):
     """The PHANTOM Omni and its controller (eq. 10-12)."""
 
     motor_inertia: bool = True
     q0: Vec3 = Field([0.0, 0.25, 0.75], description="start posture (q1, q2, q3 absolute), rad")
-    gains: Gains = Gains(kp=400.0, kv=0.1, ki=0.0)
+    gains: LeaderGains = LeaderGains()
     accel_feedforward: bool = Field(False, description="feed the follower's acceleration forward (eq. 11); off: it closes an algebraic loop with eq. 29")
     perturbation: Perturbation = Perturbation()
-    compensator: Compensator = Compensator(kp=5.0, ki=0.07)
-    stops: Stops = Stops(stiffness=5.0, damping=0.05)
+    compensator: LeaderCompensator = LeaderCompensator()
+    stops: LeaderStops = LeaderStops()
 
 
 class Follower(_M):
@@ -108,10 +153,10 @@ class Follower(_M):
 
     motor_inertia: bool = True
     q0: Vec3 = Field([0.0, -0.5, 2.2], description="start posture, rad (table 1 ranges)")
-    gains: Gains = Gains(kp=800.0, kv=40.0, ki=0.0)
+    gains: FollowerGains = FollowerGains()
     perturbation: Perturbation = Perturbation()
-    compensator: Compensator = Compensator(kp=1.5, ki=0.01)
-    stops: Stops = Stops(stiffness=2000.0, damping=50.0)
+    compensator: FollowerCompensator = FollowerCompensator()
+    stops: FollowerStops = FollowerStops()
 
 
 class MappingCfg(_M):
@@ -201,6 +246,7 @@ class Selection(_M):
     enter_force: float = Field(0.3, gt=0.0, le=100.0, description="measured force that starts a contact, N")
     leave_force: float = Field(0.1, ge=0.0, le=100.0, description="operator force below which a contact may end, N")
     learn_rate: float = Field(0.01, ge=0.0, le=10.0, description="penetration rate per newton of force error before the estimate is trusted, m/(N s); 0 holds the penetration")
+    exit_margin: float = Field(0.005, ge=0.0, le=1.0, description="mapped leader this far outside the object ends a contact even if the follower still presses, m")
 
 
 class Channel(_M):

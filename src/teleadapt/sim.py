@@ -73,7 +73,7 @@ def _nn(cfg, arm: DHArm, side: str, dt: float, seed: int):
         hi = np.concatenate([qhi, vr * np.ones(3), qhi, fr * np.ones(3)])
     offset, scale = nnc.scaling_from_ranges(lo, hi)
     p = nnc.compensator_params(
-        n_hidden=cfg.hidden, eta=cfg.eta, mu=cfg.mu, offset=offset, scale=scale,
+        n_hidden=cfg.hidden, eta=cfg.eta, mu=cfg.mu, offset=offset, scale=scale, input_limit=1.0,
         k_p=_vec3(cfg.kp), k_i=_vec3(cfg.ki), error=cfg.error, integral=cfg.integral, dt=dt,
         enabled=cfg.enabled,
     )
@@ -130,7 +130,7 @@ def build(sc: Scenario) -> Built:
     bw = butterworth(sc.filter.order, sc.filter.cutoff_hz, dt, method=sc.filter.method)
     lim = limiter(sc.limiter.x_max, sc.limiter.v_max)
     sel = selection_params(enter_force=sc.selection.enter_force, leave_force=sc.selection.leave_force,
-                           learn_rate=sc.selection.learn_rate)
+                           learn_rate=sc.selection.learn_rate, exit_margin=sc.selection.exit_margin)
     nl_p, nl_s = _nn(sc.leader.compensator, l_nom, "leader", dt, 2 * sc.seed + 1)
     nf_p, nf_s = _nn(sc.follower.compensator, f_nom, "follower", dt, 2 * sc.seed + 2)
     lq, lc, ll = l_nom.limits
@@ -143,11 +143,13 @@ def build(sc: Scenario) -> Built:
         l_kp=_vec3(sc.leader.gains.kp), l_kv=_vec3(sc.leader.gains.kv), l_ki=_vec3(sc.leader.gains.ki),
         l_accel_ff=sc.leader.accel_feedforward, l_stop_k=sc.leader.stops.stiffness, l_stop_b=sc.leader.stops.damping,
         l_det_min=2e-4, l_lam_max=0.01, l_nn=nl_p,
+        l_phi_edd=1.0 if sc.leader.compensator.training == "printed" else 0.0,
         f_plant=f_pl.chain, f_nom=f_nom.chain, f_same=f_pl is f_nom, f_ik_kind=f_nom.ik_kind,
         f_ik_params=f_nom.ik_params, f_qlim=fq, f_coupled=fc, f_clim=fl,
         f_kp=_vec3(sc.follower.gains.kp), f_kv=_vec3(sc.follower.gains.kv), f_ki=_vec3(sc.follower.gains.ki),
         f_stop_k=sc.follower.stops.stiffness, f_stop_b=sc.follower.stops.damping,
         f_det_min=5e-3, f_lam_max=0.05, f_nn=nf_p,
+        f_phi_edd=1.0 if sc.follower.compensator.training == "printed" else 0.0,
         map_R=R, map_S=S, map_T=T, force_scale=sc.mapping.force_scale,
         op=op, external_intent=False,
         env=env, noise_std=sc.sensor.noise_std, seed=sc.seed,

@@ -14,8 +14,13 @@ on the interaction; a program needs a rule that does not chatter and does not ju
   eq. 26 starts at the current penetration and the Butterworth filter at the current
   reference position and velocity (bumpless).
 * ``LEARN/ADMIT -> FREE`` when the operator no longer pushes (force along the normal below
-  ``leave_force``) and the mapped leader has left the object (its penetration below zero):
-  then the mapped leader is where the follower is, and the switch does not jump.
+  ``leave_force``), the mapped leader has left the object (its penetration below zero) and
+  the follower no longer presses on it (measured force below ``enter_force``): then the
+  mapped leader is where the follower is, and the switch does not jump. A follower that
+  keeps pressing although commanded to the surface (a model error the controller does not
+  compensate) is released once the mapped leader is ``exit_margin`` outside the object.
+  Without the force condition such a follower would leave and re-enter the contact every
+  tick, each time deeper (measured on the perturbed case without compensators).
 
 The state is one float per object: 0 free, 1 learning, 2 admittance.
 """
@@ -43,10 +48,11 @@ class SelectionParams(NamedTuple):
     enter_force: float  # N, measured contact force along the normal that starts a contact
     leave_force: float  # N, operator force along the normal below which a contact may end
     learn_rate: float  # m/(N s), penetration rate per newton of force error while learning
+    exit_margin: float  # m, mapped leader outside the object that ends a contact regardless
 
 
 def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
-                     learn_rate: float = 0.01) -> SelectionParams:
+                     learn_rate: float = 0.01, exit_margin: float = 0.005) -> SelectionParams:
     """Hysteresis thresholds of the selection matrix (N) and the learning-phase rate."""
     if not enter_force > 0:
         raise ValueError(f"selection.enter_force: must be > 0 N, got {enter_force}")
@@ -54,7 +60,9 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
         raise ValueError(f"selection.leave_force: must be >= 0 N, got {leave_force}")
     if not learn_rate >= 0:
         raise ValueError(f"selection.learn_rate: must be >= 0 m/(N s), got {learn_rate}")
-    return SelectionParams(float(enter_force), float(leave_force), float(learn_rate))
+    if not exit_margin >= 0:
+        raise ValueError(f"selection.exit_margin: must be >= 0 m, got {exit_margin}")
+    return SelectionParams(float(enter_force), float(leave_force), float(learn_rate), float(exit_margin))
 
 
 @njit(cache=True)
@@ -83,7 +91,7 @@ def selection_update(p, state, f_meas_n, fh_n, leader_pen, gate):
         if f_meas_n > p.enter_force:
             return LEARN, EV_ENTER
         return FREE, EV_NONE
-    if fh_n < p.leave_force and leader_pen < 0.0:
+    if fh_n < p.leave_force and leader_pen < 0.0 and (f_meas_n < p.enter_force or leader_pen < -p.exit_margin):
         return FREE, EV_EXIT
     if state == LEARN and gate:
         return ADMIT, EV_TRUST
