@@ -12,13 +12,19 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def best_of(fn, repeat: int = 5) -> float:
-    """Best wall time of ``fn()`` over ``repeat`` runs, seconds."""
+def best_of(fn, repeat: int = 5, clock=None) -> float:
+    """Best time of ``fn()`` over ``repeat`` runs, seconds.
+
+    The clock is this thread's CPU time (``time.thread_time``) by default, so that other
+    processes on a busy 2-core machine do not inflate the number; on an idle machine it
+    equals the wall time of this single-threaded code. Pass ``time.perf_counter`` for wall.
+    """
+    clock = clock or time.thread_time
     best = float("inf")
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, clock() - t)
     return best
 
 

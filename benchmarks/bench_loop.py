@@ -30,9 +30,9 @@ def ticks_per_second(sc, repeat=REPEAT, record=True):
         b = build(sc)
         n = b.n_ticks
         rec = np.empty((n if record else 1, N_REC))
-        t = time.perf_counter()
+        t = time.thread_time()  # CPU time of this thread: robust to other load on the machine
         advance(b.params, b.state, rec, n, 1 if record else n + 1, 0)
-        best = min(best, time.perf_counter() - t)
+        best = min(best, time.thread_time() - t)
     return n / best, 1e6 * best / n
 
 

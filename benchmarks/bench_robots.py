@@ -21,49 +21,49 @@ from _util import best_of, write_results  # noqa: E402
 N = 100_000
 
 
-@njit(cache=True)
+@njit  # not cached: numba would not notice changes in the kernels it calls
 def _loop_fkine(ch, q, wk, out, n):
     for k in range(n):
         q[0] += 1e-9
         dh.fkine_into(ch, q, wk, out)
 
 
-@njit(cache=True)
+@njit  # not cached: numba would not notice changes in the kernels it calls
 def _loop_jacob(ch, q, wk, p, J, n):
     for k in range(n):
         q[0] += 1e-9
         dh.jacob0_into(ch, q, wk, p, J)
 
 
-@njit(cache=True)
+@njit  # not cached: numba would not notice changes in the kernels it calls
 def _loop_inertia(ch, q, wk, M, n):
     for k in range(n):
         q[0] += 1e-9
         dh.inertia_into(ch, q, wk, M)
 
 
-@njit(cache=True)
+@njit  # not cached: numba would not notice changes in the kernels it calls
 def _loop_bias(ch, q, qd, wk, h, n):
     for k in range(n):
         q[0] += 1e-9
         dh.bias_into(ch, q, qd, 1.0, wk, h)
 
 
-@njit(cache=True)
+@njit  # not cached: numba would not notice changes in the kernels it calls
 def _loop_dyn(ch, q, qd, wk, M, h, n):
     for k in range(n):
         q[0] += 1e-9
         dh.dynamics_into(ch, q, qd, wk, M, h)
 
 
-@njit(cache=True)
+@njit  # not cached: numba would not notice changes in the kernels it calls
 def _loop_rne(ch, q, qd, qdd, wk, tau, n):
     for k in range(n):
         q[0] += 1e-9
         dh.rne_into(ch, q, qd, qdd, 1.0, wk, tau)
 
 
-@njit(cache=True)
+@njit  # not cached: numba would not notice changes in the kernels it calls
 def _loop_fd(ch, q, qd, tau, wk, M, h, qdd, n):
     """Forward dynamics: M, h, then a Cholesky solve."""
     for k in range(n):
@@ -74,7 +74,7 @@ def _loop_fd(ch, q, qd, tau, wk, M, h, qdd, n):
         dh.solve_spd_into(M, h, wk.L, qdd)
 
 
-@njit(cache=True)
+@njit  # not cached: numba would not notice changes in the kernels it calls
 def _loop_ik(kind, params, ch, wk, p, qn, qlim, cp, cl, qo, scr, n):
     for k in range(n):
         p[0] += 1e-9

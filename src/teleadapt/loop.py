@@ -247,10 +247,10 @@ class LoopState(NamedTuple):
     fwd: np.ndarray  # (delay + 1, 12) forward channel ring buffer: X_m, Xd_m, Xdd_m, F_hf
     bwd: np.ndarray  # (delay + 1, 9) backward channel: X_f, Xd_f, Xdd_f
     ext_xh: np.ndarray  # (3,) intent written by a live driver when external_intent
-    wk_lp: dh.Work
-    wk_ln: dh.Work
-    wk_fp: dh.Work
+    wk_ln: dh.Work  # leader at q_l (nominal and plant share the kinematic pass)
+    wk_lt: dh.Work  # leader at its joint target
     wk_fn: dh.Work
+    wk_ft: dh.Work
     ik_scr: np.ndarray  # (8, 3)
     obj_axis_of: np.ndarray  # (3,) index of the object on each axis (-1 none)
     flags: np.ndarray  # (4,) [non-finite detected, events...]
@@ -295,10 +295,10 @@ def make_state(P: LoopParams, *, ql0, qdl0, qf0, qdf0, op_state, est_state, adm_
         fwd=np.zeros((P.delay + 1, 12)),
         bwd=np.zeros((P.delay + 1, 9)),
         ext_xh=np.array(op_state[S_XH : S_XH + 3]),
-        wk_lp=dh.make_work(3),
         wk_ln=dh.make_work(3),
-        wk_fp=dh.make_work(3),
+        wk_lt=dh.make_work(3),
         wk_fn=dh.make_work(3),
+        wk_ft=dh.make_work(3),
         ik_scr=np.zeros((8, 3)),
         obj_axis_of=obj_axis_of,
         flags=np.zeros(4),
@@ -318,16 +318,21 @@ def _matvec(A, x, out):
 
 @njit(cache=True)
 def _measure(ch, wk, q, qd, qdd, X, Xd, Xdd, J, tmp):
-    """Cartesian position, velocity, acceleration and Jacobian of one arm."""
-    dh.jacob0_into(ch, q, wk, X, J)
+    """Cartesian position, velocity, acceleration and Jacobian of one arm.
+
+    Leaves the kinematic pass at ``q`` in ``wk`` for the dynamics of the same tick.
+    """
+    dh.kinematics_pass(ch, q, wk)
+    dh.jacob0_after_kin(ch, wk, X, J)
     _matvec(J, qd, Xd)
-    dh.tool_accel_into(ch, q, qd, qdd, wk, tmp, Xdd)
+    dh.tool_accel_after_kin(ch, qd, qdd, wk, tmp, Xdd)
 
 
 @njit(cache=True, inline="always")
 def _kin(ch, wk, q, qd, X, Xd, J):
-    """Position, velocity and Jacobian only (for the plant's sub-steps)."""
-    dh.jacob0_into(ch, q, wk, X, J)
+    """Position, velocity and Jacobian only (for the plant's sub-steps); keeps the pass in ``wk``."""
+    dh.kinematics_pass(ch, q, wk)
+    dh.jacob0_after_kin(ch, wk, X, J)
     _matvec(J, qd, Xd)
 
 
@@ -351,9 +356,14 @@ def _joint_target(P_kind, P_params, ch, wk, qlim, cp, cl, X, Xd, Xdd, q_prev, q,
 
 
 @njit(cache=True)
-def _plant_accel(ch, wk, q, qd, tau, J, F_ext, qlim, cp, cl, stop_k, stop_b, M, h, fric, out):
-    """``qdd = M^-1 (tau + J^T F_ext + tau_friction + tau_stops - C qd - G)``."""
-    dh.dynamics_into(ch, q, qd, wk, M, h)
+def _plant_accel(ch, wk, q, qd, tau, J, F_ext, qlim, cp, cl, stop_k, stop_b, M, h, fric, out, have_dyn):
+    """``qdd = M^-1 (tau + J^T F_ext + tau_friction + tau_stops - C qd - G)``.
+
+    ``wk`` holds the kinematic pass at ``q`` (plant and nominal share their kinematics);
+    with ``have_dyn`` the ``M`` and ``h`` given are already the plant's at ``(q, qd)``.
+    """
+    if not have_dyn:
+        dh.dynamics_after_kin(ch, qd, wk, M, h)
     dh.friction_into(ch, qd, fric)
     for i in range(3):
         fric[i] += tau[i] - h[i] + J[0, i] * F_ext[0] + J[1, i] * F_ext[1] + J[2, i] * F_ext[2]
@@ -388,40 +398,74 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         The next free record row. ``S.flags[0]`` is set (and the run stops) if a state
         turned non-finite.
     """
-    v = S.v
+    # bind every field once: reading a NamedTuple's array field inside a loop re-creates
+    # the array struct (with reference counting) each time and costs up to a microsecond
+    s_adm = S.adm
+    s_bw = S.bw
+    s_bwd = S.bwd
+    s_est = S.est
+    s_est_out = S.est_out
+    s_ext_xh = S.ext_xh
+    s_f_ei = S.f_ei
+    s_flags = S.flags
+    s_fwd = S.fwd
+    s_ik_scr = S.ik_scr
+    s_l_ei = S.l_ei
+    s_m = S.m
+    s_nn_f = S.nn_f
+    s_nn_in = S.nn_in
+    s_nn_l = S.nn_l
+    s_obj_axis_of = S.obj_axis_of
+    s_obj_pen = S.obj_pen
+    s_obj_sel = S.obj_sel
+    s_obj_surf = S.obj_surf
+    s_obj_trusted = S.obj_trusted
+    s_op = S.op
+    s_sc = S.sc
+    s_tick = S.tick
+    s_v = S.v
+    s_wk_fn = S.wk_fn
+    s_wk_ft = S.wk_ft
+    s_wk_ln = S.wk_ln
+    s_wk_lt = S.wk_lt
+    p_map_R = P.map_R
+    p_map_S = P.map_S
+    p_map_T = P.map_T
+    p_env_normal = P.env.normal
+    v = s_v
     dt = P.dt
-    if S.tick[0] == 0:
+    if s_tick[0] == 0:
         np.random.seed(P.seed)
     D = P.delay
     for _k in range(n_ticks):
-        tick = S.tick[0]
+        tick = s_tick[0]
         t = tick * dt
         # ---- 1. measure both arms ------------------------------------------------------
-        JL = S.m[M_JL]
-        JF = S.m[M_JF]
-        _measure(P.l_nom, S.wk_ln, v[V.q_l], v[V.qd_l], v[V.qdd_l], v[V.X_l], v[V.Xd_l], v[V.Xdd_l], JL, v[V.t0])
-        _measure(P.f_nom, S.wk_fn, v[V.q_f], v[V.qd_f], v[V.qdd_f], v[V.X_f], v[V.Xd_f], v[V.Xdd_f], JF, v[V.t0])
+        JL = s_m[M_JL]
+        JF = s_m[M_JF]
+        _measure(P.l_nom, s_wk_ln, v[V.q_l], v[V.qd_l], v[V.qdd_l], v[V.X_l], v[V.Xd_l], v[V.Xdd_l], JL, v[V.t0])
+        _measure(P.f_nom, s_wk_fn, v[V.q_f], v[V.qd_f], v[V.qdd_f], v[V.X_f], v[V.Xd_f], v[V.Xdd_f], JF, v[V.t0])
         # ---- 2. operator, eq. 1 -----------------------------------------------------------
         if P.external_intent:
             for i in range(3):
-                v[V.X_h, i] = S.ext_xh[i]
+                v[V.X_h, i] = s_ext_xh[i]
         else:
             for i in range(3):
-                v[V.X_h, i] = S.op[S_XH + i]
+                v[V.X_h, i] = s_op[S_XH + i]
         operator_force(P.op, v[V.X_h], v[V.X_l], v[V.Xd_l], v[V.F_h])
         # ---- 3. forward channel, eq. 9 (optional delay) ------------------------------------
         w = tick % (D + 1)
-        buf = S.fwd[w]
-        map_forward_into(P.map_R, P.map_S, P.map_T, v[V.X_l], v[V.t1])
-        map_rate_forward_into(P.map_R, P.map_S, v[V.Xd_l], v[V.t2])
-        map_rate_forward_into(P.map_R, P.map_S, v[V.Xdd_l], v[V.t3])
+        buf = s_fwd[w]
+        map_forward_into(p_map_R, p_map_S, p_map_T, v[V.X_l], v[V.t1])
+        map_rate_forward_into(p_map_R, p_map_S, v[V.Xd_l], v[V.t2])
+        map_rate_forward_into(p_map_R, p_map_S, v[V.Xdd_l], v[V.t3])
         for i in range(3):
             buf[i] = v[V.t1, i]
             buf[3 + i] = v[V.t2, i]
             buf[6 + i] = v[V.t3, i]
-            buf[9 + i] = P.force_scale * (P.map_R[i, 0] * v[V.F_h, 0] + P.map_R[i, 1] * v[V.F_h, 1]
-                                          + P.map_R[i, 2] * v[V.F_h, 2])
-        rbuf = S.fwd[(tick - D) % (D + 1)] if tick >= D else S.fwd[0]
+            buf[9 + i] = P.force_scale * (p_map_R[i, 0] * v[V.F_h, 0] + p_map_R[i, 1] * v[V.F_h, 1]
+                                          + p_map_R[i, 2] * v[V.F_h, 2])
+        rbuf = s_fwd[(tick - D) % (D + 1)] if tick >= D else s_fwd[0]
         for i in range(3):
             v[V.X_m, i] = rbuf[i]
             v[V.Xd_m, i] = rbuf[3 + i]
@@ -434,7 +478,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
             v[V.F_em, i] = v[V.F_e, i] + noise
         # ---- 5.-6. estimator, selection, admittance, filter, limiter -----------------------
         for a in range(3):
-            j = S.obj_axis_of[a]
+            j = s_obj_axis_of[a]
             if j < 0:
                 # no object on this axis: always free
                 v[V.X_r, a] = v[V.X_m, a]
@@ -450,46 +494,46 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                 v[V.K_used, a] = np.nan
                 v[V.B_used, a] = np.nan
                 continue
-            n = P.env.normal[j]
-            estimator_step(P.est, S.est, a, v[V.X_f, a], v[V.Xd_f, a], v[V.F_em, a])
-            estimator_outputs(P.est, S.est, a, S.est_out[a])
-            gate = S.est_out[a, OUT_GATE] > 0.5
-            state = int(S.obj_sel[a])
+            n = p_env_normal[j]
+            estimator_step(P.est, s_est, a, v[V.X_f, a], v[V.Xd_f, a], v[V.F_em, a])
+            estimator_outputs(P.est, s_est, a, s_est_out[a])
+            gate = s_est_out[a, OUT_GATE] > 0.5
+            state = int(s_obj_sel[a])
             fh_n = n * v[V.F_hf, a]
-            leader_pen = n * (v[V.X_m, a] - S.obj_surf[a])
+            leader_pen = n * (v[V.X_m, a] - s_obj_surf[a])
             new, ev = selection_update(P.sel, state, n * v[V.F_em, a], fh_n, leader_pen, gate)
             if ev == EV_ENTER:
-                estimator_reset(P.est, S.est, a, v[V.X_f, a])
-                estimator_outputs(P.est, S.est, a, S.est_out[a])
-                S.obj_surf[a] = v[V.X_f, a]  # contact point until an estimate is trusted
-                S.obj_pen[a] = 0.0
+                estimator_reset(P.est, s_est, a, v[V.X_f, a])
+                estimator_outputs(P.est, s_est, a, s_est_out[a])
+                s_obj_surf[a] = v[V.X_f, a]  # contact point until an estimate is trusted
+                s_obj_pen[a] = 0.0
             elif ev == EV_TRUST:
-                S.obj_surf[a] = S.est_out[a, OUT_XE]
-                S.obj_trusted[a, 0] = S.est_out[a, OUT_K]
-                S.obj_trusted[a, 1] = S.est_out[a, OUT_B]
+                s_obj_surf[a] = s_est_out[a, OUT_XE]
+                s_obj_trusted[a, 0] = s_est_out[a, OUT_K]
+                s_obj_trusted[a, 1] = s_est_out[a, OUT_B]
                 # bumpless: admittance at the current reference's penetration, filter there
-                pen0 = n * (v[V.X_r, a] - S.obj_surf[a])
+                pen0 = n * (v[V.X_r, a] - s_obj_surf[a])
                 if pen0 < 0.0:
                     pen0 = 0.0
-                admittance_reset(P.adm, S.adm, a, pen0)
-                butterworth_reset(P.bw, S.bw, a, v[V.X_r, a])
-            S.obj_sel[a] = new
+                admittance_reset(P.adm, s_adm, a, pen0)
+                butterworth_reset(P.bw, s_bw, a, v[V.X_r, a])
+            s_obj_sel[a] = new
             if new == ADMIT and gate:
                 # the estimate keeps adapting while trusted (eq. 26 is adaptive)
-                S.obj_surf[a] = S.est_out[a, OUT_XE]
-                S.obj_trusted[a, 0] = S.est_out[a, OUT_K]
-                S.obj_trusted[a, 1] = S.est_out[a, OUT_B]
+                s_obj_surf[a] = s_est_out[a, OUT_XE]
+                s_obj_trusted[a, 0] = s_est_out[a, OUT_K]
+                s_obj_trusted[a, 1] = s_est_out[a, OUT_B]
             if new == ADMIT:
-                admittance_step(P.adm, S.adm, a, fh_n, S.obj_trusted[a, 0], S.obj_trusted[a, 1], False, v[V.t5])
-                u = S.obj_surf[a] + n * v[V.t5, 0]
+                admittance_step(P.adm, s_adm, a, fh_n, s_obj_trusted[a, 0], s_obj_trusted[a, 1], False, v[V.t5])
+                u = s_obj_surf[a] + n * v[V.t5, 0]
                 v[V.X_adm, a] = u
-                butterworth_step(P.bw, S.bw, a, u, v[V.t5])
+                butterworth_step(P.bw, s_bw, a, u, v[V.t5])
                 # limiter on the penetration relative to the surface (sec. 4.2.2)
-                v[V.t5, 0] = n * (v[V.t5, 0] - S.obj_surf[a])
+                v[V.t5, 0] = n * (v[V.t5, 0] - s_obj_surf[a])
                 v[V.t5, 1] = n * v[V.t5, 1]
                 v[V.t5, 2] = n * v[V.t5, 2]
                 limiter_step(P.lim, a, v[V.t5])
-                v[V.X_r, a] = S.obj_surf[a] + n * v[V.t5, 0]
+                v[V.X_r, a] = s_obj_surf[a] + n * v[V.t5, 0]
                 v[V.Xd_r, a] = n * v[V.t5, 1]
                 v[V.Xdd_r, a] = n * v[V.t5, 2]
             else:
@@ -503,27 +547,27 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                     # force error, keeping at least a light touch so the estimator is excited
                     f_goal = fh_n if fh_n > P.sel.enter_force else P.sel.enter_force
                     rate = P.sel.learn_rate * (f_goal - n * v[V.F_em, a])
-                    S.obj_pen[a] += rate * dt
-                    v[V.t5, 0] = S.obj_pen[a]
+                    s_obj_pen[a] += rate * dt
+                    v[V.t5, 0] = s_obj_pen[a]
                     v[V.t5, 1] = rate
                     v[V.t5, 2] = 0.0
                     limiter_step(P.lim, a, v[V.t5])
-                    S.obj_pen[a] = v[V.t5, 0]
-                    v[V.X_r, a] = S.obj_surf[a] + n * v[V.t5, 0]
+                    s_obj_pen[a] = v[V.t5, 0]
+                    v[V.X_r, a] = s_obj_surf[a] + n * v[V.t5, 0]
                     v[V.Xd_r, a] = n * v[V.t5, 1]
                     v[V.Xdd_r, a] = 0.0
-            v[V.sel, a] = S.obj_sel[a]
-            v[V.K_hat, a] = S.est_out[a, OUT_K]
-            v[V.B_hat, a] = S.est_out[a, OUT_B]
-            v[V.xe_hat, a] = S.est_out[a, OUT_XE]
-            v[V.gate, a] = S.est_out[a, OUT_GATE]
-            v[V.P_trace, a] = S.est_out[a, OUT_TRACE]
-            v[V.K_used, a] = S.obj_trusted[a, 0] if new == ADMIT else np.nan
-            v[V.B_used, a] = S.obj_trusted[a, 1] if new == ADMIT else np.nan
+            v[V.sel, a] = s_obj_sel[a]
+            v[V.K_hat, a] = s_est_out[a, OUT_K]
+            v[V.B_hat, a] = s_est_out[a, OUT_B]
+            v[V.xe_hat, a] = s_est_out[a, OUT_XE]
+            v[V.gate, a] = s_est_out[a, OUT_GATE]
+            v[V.P_trace, a] = s_est_out[a, OUT_TRACE]
+            v[V.K_used, a] = s_obj_trusted[a, 0] if new == ADMIT else np.nan
+            v[V.B_used, a] = s_obj_trusted[a, 1] if new == ADMIT else np.nan
         # ---- 7. follower joint target ---------------------------------------------------------
-        st_f, det_f = _joint_target(P.f_ik_kind, P.f_ik_params, P.f_nom, S.wk_fn, P.f_qlim, P.f_coupled, P.f_clim,
+        st_f, det_f = _joint_target(P.f_ik_kind, P.f_ik_params, P.f_nom, s_wk_ft, P.f_qlim, P.f_coupled, P.f_clim,
                                     v[V.X_r], v[V.Xd_r], v[V.Xdd_r], v[V.q_ft], v[V.t1], v[V.qd_ft], v[V.qdd_ft],
-                                    S.m[M_JFT], S.ik_scr, v[V.t0], v[V.t2], P.f_det_min, P.f_lam_max)
+                                    s_m[M_JFT], s_ik_scr, v[V.t0], v[V.t2], P.f_det_min, P.f_lam_max)
         for i in range(3):
             v[V.q_ft, i] = v[V.t1, i]
         # ---- 8. follower torque, eq. 28-30 ------------------------------------------------------
@@ -531,35 +575,35 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
             v[V.e_f, i] = v[V.q_ft, i] - v[V.q_f, i]
             v[V.t3, i] = v[V.qd_ft, i] - v[V.qd_f, i]  # e'
             v[V.t4, i] = P.f_phi_edd * (v[V.qdd_ft, i] - v[V.qdd_f, i])  # e''
-            S.f_ei[i] += v[V.e_f, i] * dt
-        training_signal(v[V.t4], v[V.e_f], v[V.t3], S.f_ei, P.f_kp, P.f_kv, P.f_ki, v[V.Phi_f])
+            s_f_ei[i] += v[V.e_f, i] * dt
+        training_signal(v[V.t4], v[V.e_f], v[V.t3], s_f_ei, P.f_kp, P.f_kv, P.f_ki, v[V.Phi_f])
         for i in range(3):
-            S.nn_in[i] = v[V.q_f, i]
-            S.nn_in[3 + i] = v[V.qd_f, i]
-            S.nn_in[6 + i] = v[V.q_ft, i]
-            S.nn_in[9 + i] = v[V.F_em, i]
-        nnc.compensator_step(P.f_nn, S.nn_f, S.nn_in, v[V.Phi_f], v[V.uN_f])
-        pid_acceleration(v[V.qdd_ft], v[V.e_f], v[V.t3], S.f_ei, P.f_kp, P.f_kv, P.f_ki, v[V.uN_f], v[V.a_f])
-        MF = S.m[M_MF]
-        dh.dynamics_into(P.f_nom, v[V.q_f], v[V.qd_f], S.wk_fn, MF, v[V.h_f])
+            s_nn_in[i] = v[V.q_f, i]
+            s_nn_in[3 + i] = v[V.qd_f, i]
+            s_nn_in[6 + i] = v[V.q_ft, i]
+            s_nn_in[9 + i] = v[V.F_em, i]
+        nnc.compensator_step(P.f_nn, s_nn_f, s_nn_in, v[V.Phi_f], v[V.uN_f])
+        pid_acceleration(v[V.qdd_ft], v[V.e_f], v[V.t3], s_f_ei, P.f_kp, P.f_kv, P.f_ki, v[V.uN_f], v[V.a_f])
+        MF = s_m[M_MF]
+        dh.dynamics_after_kin(P.f_nom, v[V.qd_f], s_wk_fn, MF, v[V.h_f])
         id_torque(MF, v[V.h_f], v[V.a_f], JF, v[V.F_em], v[V.tau_f])
         # ---- 9. backward channel: leader target ------------------------------------------------
-        wb = S.bwd[w]
+        wb = s_bwd[w]
         for i in range(3):
             wb[i] = v[V.X_f, i]
             wb[3 + i] = v[V.Xd_f, i]
             wb[6 + i] = v[V.Xdd_f, i]
-        rb = S.bwd[(tick - D) % (D + 1)] if tick >= D else S.bwd[0]
+        rb = s_bwd[(tick - D) % (D + 1)] if tick >= D else s_bwd[0]
         for i in range(3):
             v[V.t1, i] = rb[i]
             v[V.t2, i] = rb[3 + i]
             v[V.t3, i] = rb[6 + i]
-        map_inverse_into(P.map_R, P.map_S, P.map_T, v[V.t1], v[V.X_fl])
-        map_rate_inverse_into(P.map_R, P.map_S, v[V.t2], v[V.t2])
-        map_rate_inverse_into(P.map_R, P.map_S, v[V.t3], v[V.t3])
-        st_l, det_l = _joint_target(P.l_ik_kind, P.l_ik_params, P.l_nom, S.wk_ln, P.l_qlim, P.l_coupled, P.l_clim,
+        map_inverse_into(p_map_R, p_map_S, p_map_T, v[V.t1], v[V.X_fl])
+        map_rate_inverse_into(p_map_R, p_map_S, v[V.t2], v[V.t2])
+        map_rate_inverse_into(p_map_R, p_map_S, v[V.t3], v[V.t3])
+        st_l, det_l = _joint_target(P.l_ik_kind, P.l_ik_params, P.l_nom, s_wk_lt, P.l_qlim, P.l_coupled, P.l_clim,
                                     v[V.X_fl], v[V.t2], v[V.t3], v[V.q_lt], v[V.t1], v[V.qd_lt], v[V.qdd_lt],
-                                    S.m[M_JLT], S.ik_scr, v[V.t0], v[V.t4], P.l_det_min, P.l_lam_max)
+                                    s_m[M_JLT], s_ik_scr, v[V.t0], v[V.t4], P.l_det_min, P.l_lam_max)
         for i in range(3):
             v[V.q_lt, i] = v[V.t1, i]
         # ---- 10. leader torque, eq. 10-12 ------------------------------------------------------
@@ -567,18 +611,18 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
             v[V.e_l, i] = v[V.q_lt, i] - v[V.q_l, i]
             v[V.t3, i] = v[V.qd_lt, i] - v[V.qd_l, i]
             v[V.t4, i] = P.l_phi_edd * (v[V.qdd_lt, i] - v[V.qdd_l, i])
-            S.l_ei[i] += v[V.e_l, i] * dt
+            s_l_ei[i] += v[V.e_l, i] * dt
             v[V.t5, i] = v[V.qdd_lt, i] if P.l_accel_ff else 0.0
-        training_signal(v[V.t4], v[V.e_l], v[V.t3], S.l_ei, P.l_kp, P.l_kv, P.l_ki, v[V.Phi_l])
+        training_signal(v[V.t4], v[V.e_l], v[V.t3], s_l_ei, P.l_kp, P.l_kv, P.l_ki, v[V.Phi_l])
         for i in range(3):
-            S.nn_in[i] = v[V.q_l, i]
-            S.nn_in[3 + i] = v[V.qd_l, i]
-            S.nn_in[6 + i] = v[V.qdd_l, i]
-            S.nn_in[9 + i] = v[V.F_h, i]
-        nnc.compensator_step(P.l_nn, S.nn_l, S.nn_in, v[V.Phi_l], v[V.uN_l])
-        pid_acceleration(v[V.t5], v[V.e_l], v[V.t3], S.l_ei, P.l_kp, P.l_kv, P.l_ki, v[V.uN_l], v[V.a_l])
-        ML = S.m[M_ML]
-        dh.dynamics_into(P.l_nom, v[V.q_l], v[V.qd_l], S.wk_ln, ML, v[V.h_l])
+            s_nn_in[i] = v[V.q_l, i]
+            s_nn_in[3 + i] = v[V.qd_l, i]
+            s_nn_in[6 + i] = v[V.qdd_l, i]
+            s_nn_in[9 + i] = v[V.F_h, i]
+        nnc.compensator_step(P.l_nn, s_nn_l, s_nn_in, v[V.Phi_l], v[V.uN_l])
+        pid_acceleration(v[V.t5], v[V.e_l], v[V.t3], s_l_ei, P.l_kp, P.l_kv, P.l_ki, v[V.uN_l], v[V.a_l])
+        ML = s_m[M_ML]
+        dh.dynamics_after_kin(P.l_nom, v[V.qd_l], s_wk_ln, ML, v[V.h_l])
         id_torque(ML, v[V.h_l], v[V.a_l], JL, v[V.F_h], v[V.tau_l])
         # ---- 11. plants ------------------------------------------------------------------------
         # the control is held over the tick; the hand, the objects and the stops are physics
@@ -589,32 +633,37 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
             v[V.sfe, i] = -v[V.F_e, i]
         for sub in range(P.substeps):
             if sub > 0:
-                _kin(P.l_nom, S.wk_ln, v[V.q_l], v[V.qd_l], v[V.sx_l], v[V.sxd_l], JL)
-                _kin(P.f_nom, S.wk_fn, v[V.q_f], v[V.qd_f], v[V.sx_f], v[V.sxd_f], JF)
+                _kin(P.l_nom, s_wk_ln, v[V.q_l], v[V.qd_l], v[V.sx_l], v[V.sxd_l], JL)
+                _kin(P.f_nom, s_wk_fn, v[V.q_f], v[V.qd_f], v[V.sx_f], v[V.sxd_f], JF)
                 operator_force(P.op, v[V.X_h], v[V.sx_l], v[V.sxd_l], v[V.sfh])
                 environment_force(P.env, v[V.sx_f], v[V.sxd_f], v[V.sfe], v[V.sct])
                 for i in range(3):
                     v[V.sfe, i] = -v[V.sfe, i]
-            # leader: tau_l + J^T F_h + stops (+ friction of the plant model)
-            _plant_accel(P.l_plant, S.wk_lp, v[V.q_l], v[V.qd_l], v[V.tau_l], JL, v[V.sfh], P.l_qlim, P.l_coupled,
-                         P.l_clim, P.l_stop_k, P.l_stop_b, S.m[M_MLP], v[V.hp_l], v[V.fric], v[V.qdd_l])
+            # leader: tau_l + J^T F_h + stops (+ friction of the plant model); at the first
+            # sub-step an exact nominal model's M and h are those the controller just used
+            same_l = sub == 0 and P.l_same
+            same_f = sub == 0 and P.f_same
+            _plant_accel(P.l_plant, s_wk_ln, v[V.q_l], v[V.qd_l], v[V.tau_l], JL, v[V.sfh], P.l_qlim, P.l_coupled,
+                         P.l_clim, P.l_stop_k, P.l_stop_b, ML if same_l else s_m[M_MLP],
+                         v[V.h_l] if same_l else v[V.hp_l], v[V.fric], v[V.qdd_l], same_l)
             # follower: tau_f - J^T F_e (reaction of the objects)
-            _plant_accel(P.f_plant, S.wk_fp, v[V.q_f], v[V.qd_f], v[V.tau_f], JF, v[V.sfe], P.f_qlim, P.f_coupled,
-                         P.f_clim, P.f_stop_k, P.f_stop_b, S.m[M_MFP], v[V.hp_f], v[V.fric], v[V.qdd_f])
+            _plant_accel(P.f_plant, s_wk_fn, v[V.q_f], v[V.qd_f], v[V.tau_f], JF, v[V.sfe], P.f_qlim, P.f_coupled,
+                         P.f_clim, P.f_stop_k, P.f_stop_b, MF if same_f else s_m[M_MFP],
+                         v[V.h_f] if same_f else v[V.hp_f], v[V.fric], v[V.qdd_f], same_f)
             for i in range(3):
                 v[V.qd_l, i] += h * v[V.qdd_l, i]
                 v[V.q_l, i] += h * v[V.qd_l, i]
                 v[V.qd_f, i] += h * v[V.qdd_f, i]
                 v[V.q_f, i] += h * v[V.qd_f, i]
         # ---- 12. the operator's intent advances ---------------------------------------------------
-        act = operator_intent_step(P.op, S.op, t + dt, dt, v[V.F_h])
+        act = operator_intent_step(P.op, s_op, t + dt, dt, v[V.F_h])
         # ---- record -----------------------------------------------------------------------------------
-        S.sc[0] = t
-        S.sc[1] = S.op[S_FSTAR]
-        S.sc[2] = st_l
-        S.sc[3] = st_f
-        S.sc[4] = act
-        S.sc[5] = det_f
+        s_sc[0] = t
+        s_sc[1] = s_op[S_FSTAR]
+        s_sc[2] = st_l
+        s_sc[3] = st_f
+        s_sc[4] = act
+        s_sc[5] = det_f
         if tick % rec_every == 0 and rec_pos < rec.shape[0]:
             row = rec[rec_pos]
             c = 0
@@ -623,16 +672,16 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                 row[c + 1] = v[r, 1]
                 row[c + 2] = v[r, 2]
                 c += 3
-            for r in range(S.sc.shape[0]):
-                row[c + r] = S.sc[r]
+            for r in range(s_sc.shape[0]):
+                row[c + r] = s_sc[r]
             rec_pos += 1
-        S.tick[0] = tick + 1
+        s_tick[0] = tick + 1
         finite = True
         for i in range(3):
             if not (np.isfinite(v[V.q_l, i]) and np.isfinite(v[V.qd_l, i]) and np.isfinite(v[V.q_f, i])
                     and np.isfinite(v[V.qd_f, i])):
                 finite = False
         if not finite:
-            S.flags[0] = 1.0
+            s_flags[0] = 1.0
             break
     return rec_pos

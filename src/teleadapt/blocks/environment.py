@@ -239,18 +239,26 @@ def environment_force(p, x, xdot, f_out, contact_out):
     for a in range(3):
         f_out[a] = 0.0
         contact_out[a] = 0.0
-    for j in range(p.axis.shape[0]):
-        a = int(p.axis[j])
+    # bind the fields once (numba re-creates an array struct at every field read)
+    axis = p.axis
+    lo = p.lo
+    hi = p.hi
+    normal = p.normal
+    rest = p.rest
+    stiffness = p.stiffness
+    damping = p.damping
+    for j in range(axis.shape[0]):
+        a = int(axis[j])
         inside = True
         for c in range(3):
-            if c != a and (x[c] < p.lo[j, c] or x[c] > p.hi[j, c]):
+            if c != a and (x[c] < lo[j, c] or x[c] > hi[j, c]):
                 inside = False
         if not inside:
             continue
-        n = p.normal[j]
-        delta = n * (x[a] - p.rest[j])
+        n = normal[j]
+        delta = n * (x[a] - rest[j])
         if delta > 0.0:
             contact_out[a] = 1.0
-            fn = p.stiffness[j] * delta + p.damping[j] * n * xdot[a]
+            fn = stiffness[j] * delta + damping[j] * n * xdot[a]
             if fn > 0.0:  # never pulls
                 f_out[a] += n * fn

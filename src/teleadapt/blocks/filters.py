@@ -289,10 +289,12 @@ def butterworth_step(p, state, axis, u, out3):
     row = state[axis]
     if p.method == METHOD_ZOH:
         # x <- Ad x + Bd u, via the scratch half of the row
+        Ad = p.Ad
+        Bd = p.Bd
         for i in range(n):
-            acc = p.Bd[i] * u
+            acc = Bd[i] * u
             for j in range(n):
-                acc += p.Ad[i, j] * row[j]
+                acc += Ad[i, j] * row[j]
             row[n + i] = acc
         for i in range(n):
             row[i] = row[n + i]

@@ -216,8 +216,10 @@ def force_profile(prof_t, prof_f, start, length, t):
 @njit(cache=True)
 def operator_force(p, Xh, Xl, Xdl, out):
     """Eq. 1 (force of the hand on the device): ``F_h = K_h (X_h - X_l) - B_h Xd_l``, N."""
+    kh = p.kh
+    bh = p.bh
     for i in range(3):
-        out[i] = p.kh[i] * (Xh[i] - Xl[i]) - p.bh[i] * Xdl[i]
+        out[i] = kh[i] * (Xh[i] - Xl[i]) - bh[i] * Xdl[i]
 
 
 @njit(cache=True)

@@ -46,6 +46,10 @@ __all__ = [
     "friction_into",
     "tool_accel_into",
     "solve_spd_into",
+    "jacob0_after_kin",
+    "inertia_after_kin",
+    "dynamics_after_kin",
+    "tool_accel_after_kin",
 ]
 
 
@@ -114,6 +118,7 @@ class Work(NamedTuple):
     col2: np.ndarray  # (n,) scratch vector
     Jdh: np.ndarray  # (3, n)
     L: np.ndarray  # (n, n) Cholesky factor scratch
+    I0: np.ndarray  # (3, 3) a link inertia in the base frame
 
 
 def make_work(n: int) -> Work:
@@ -137,6 +142,7 @@ def make_work(n: int) -> Work:
         col2=np.zeros(n),
         Jdh=np.zeros((3, n)),
         L=np.zeros((n, n)),
+        I0=np.zeros((3, 3)),
     )
 
 
@@ -161,61 +167,77 @@ def link_transform(d: float, a: float, alpha: float, theta: float) -> np.ndarray
 @njit(cache=True, inline="always")
 def _to_dh(ch, q, out):
     n = q.shape[0]
+    A = ch.A
+    b = ch.b
     for i in range(n):
-        s = ch.b[i]
+        s = b[i]
         for j in range(n):
-            s += ch.A[i, j] * q[j]
+            s += A[i, j] * q[j]
         out[i] = s
 
 
 @njit(cache=True, inline="always")
 def _to_dh_rate(ch, qd, out):
     n = qd.shape[0]
+    A = ch.A
     for i in range(n):
         s = 0.0
         for j in range(n):
-            s += ch.A[i, j] * qd[j]
+            s += A[i, j] * qd[j]
         out[i] = s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def kinematics_pass(ch, q, wk):
-    """Link rotations, origin offsets and base-frame poses at ``q`` (fills ``wk``)."""
+    """Link rotations, origin offsets and base-frame poses at ``q`` (fills ``wk``).
+
+    Kernels index whole arrays (``T[i, r, c]``) rather than taking row views: a view costs
+    a reference-count update in numba, and views in the inner loops tripled the time.
+    """
     n = q.shape[0]
-    _to_dh(ch, q, wk.qdh)
+    qdh = wk.qdh
+    _to_dh(ch, q, qdh)
+    R = wk.R
+    T = wk.T
+    ps = wk.pstar
+    off = ch.offset
+    al = ch.alpha
+    aa = ch.a
+    dd = ch.d
     for i in range(n):
-        th = wk.qdh[i] + ch.offset[i]
+        th = qdh[i] + off[i]
         ct = np.cos(th)
         st = np.sin(th)
-        ca = np.cos(ch.alpha[i])
-        sa = np.sin(ch.alpha[i])
-        R = wk.R[i]
-        R[0, 0] = ct
-        R[0, 1] = -st * ca
-        R[0, 2] = st * sa
-        R[1, 0] = st
-        R[1, 1] = ct * ca
-        R[1, 2] = -ct * sa
-        R[2, 0] = 0.0
-        R[2, 1] = sa
-        R[2, 2] = ca
-        wk.pstar[i, 0] = ch.a[i]
-        wk.pstar[i, 1] = ch.d[i] * sa
-        wk.pstar[i, 2] = ch.d[i] * ca
+        ca = np.cos(al[i])
+        sa = np.sin(al[i])
+        R[i, 0, 0] = ct
+        R[i, 0, 1] = -st * ca
+        R[i, 0, 2] = st * sa
+        R[i, 1, 0] = st
+        R[i, 1, 1] = ct * ca
+        R[i, 1, 2] = -ct * sa
+        R[i, 2, 0] = 0.0
+        R[i, 2, 1] = sa
+        R[i, 2, 2] = ca
+        ps[i, 0] = aa[i]
+        ps[i, 1] = dd[i] * sa
+        ps[i, 2] = dd[i] * ca
         # T[i+1] = T[i] @ A_i ; A_i = [R, (a ct, a st, d)]
-        px = ch.a[i] * ct
-        py = ch.a[i] * st
-        pz = ch.d[i]
-        Tp = wk.T[i]
-        Tn = wk.T[i + 1]
+        px = aa[i] * ct
+        py = aa[i] * st
+        pz = dd[i]
         for r in range(3):
-            for c in range(3):
-                Tn[r, c] = Tp[r, 0] * R[0, c] + Tp[r, 1] * R[1, c] + Tp[r, 2] * R[2, c]
-            Tn[r, 3] = Tp[r, 0] * px + Tp[r, 1] * py + Tp[r, 2] * pz + Tp[r, 3]
-        Tn[3, 0] = 0.0
-        Tn[3, 1] = 0.0
-        Tn[3, 2] = 0.0
-        Tn[3, 3] = 1.0
+            t0 = T[i, r, 0]
+            t1 = T[i, r, 1]
+            t2 = T[i, r, 2]
+            T[i + 1, r, 0] = t0 * ct + t1 * st
+            T[i + 1, r, 1] = -t0 * st * ca + t1 * ct * ca + t2 * sa
+            T[i + 1, r, 2] = t0 * st * sa - t1 * ct * sa + t2 * ca
+            T[i + 1, r, 3] = t0 * px + t1 * py + t2 * pz + T[i, r, 3]
+        T[i + 1, 3, 0] = 0.0
+        T[i + 1, 3, 1] = 0.0
+        T[i + 1, 3, 2] = 0.0
+        T[i + 1, 3, 3] = 1.0
 
 
 @njit(cache=True)
@@ -225,19 +247,17 @@ def fkine_frames(ch, q, wk):
 
 
 @njit(cache=True, inline="always")
-def _flange_from_T(ch, Tn, out):
+def _flange(ch, T, n, out):
+    tool = ch.tool
     for r in range(3):
-        out[r] = (
-            Tn[r, 0] * ch.tool[0, 3] + Tn[r, 1] * ch.tool[1, 3] + Tn[r, 2] * ch.tool[2, 3] + Tn[r, 3]
-        )
+        out[r] = T[n, r, 0] * tool[0, 3] + T[n, r, 1] * tool[1, 3] + T[n, r, 2] * tool[2, 3] + T[n, r, 3]
 
 
 @njit(cache=True)
 def fkine_into(ch, q, wk, out):
     """Flange position in the base frame, m (written into ``out``, shape (3,))."""
     kinematics_pass(ch, q, wk)
-    n = q.shape[0]
-    _flange_from_T(ch, wk.T[n], out)
+    _flange(ch, wk.T, q.shape[0], out)
 
 
 @njit(cache=True)
@@ -247,33 +267,57 @@ def jacob0_into(ch, q, wk, p, J):
     Also writes the flange position into ``p``. ``J`` has shape (3, n).
     """
     kinematics_pass(ch, q, wk)
-    n = q.shape[0]
-    _flange_from_T(ch, wk.T[n], p)
+    jacob0_after_kin(ch, wk, p, J)
+
+
+@njit(cache=True, inline="always")
+def jacob0_after_kin(ch, wk, p, J):
+    """:func:`jacob0_into` reusing the kinematic pass already in ``wk``."""
+    n = wk.qdh.shape[0]
+    T = wk.T
+    A = ch.A
+    _flange(ch, T, n, p)
+    for j in range(n):
+        J[0, j] = 0.0
+        J[1, j] = 0.0
+        J[2, j] = 0.0
     for i in range(n):
-        Ti = wk.T[i]
-        zx = Ti[0, 2]
-        zy = Ti[1, 2]
-        zz = Ti[2, 2]
-        dx = p[0] - Ti[0, 3]
-        dy = p[1] - Ti[1, 3]
-        dz = p[2] - Ti[2, 3]
-        wk.Jdh[0, i] = zy * dz - zz * dy
-        wk.Jdh[1, i] = zz * dx - zx * dz
-        wk.Jdh[2, i] = zx * dy - zy * dx
-    for r in range(3):
+        zx = T[i, 0, 2]
+        zy = T[i, 1, 2]
+        zz = T[i, 2, 2]
+        dx = p[0] - T[i, 0, 3]
+        dy = p[1] - T[i, 1, 3]
+        dz = p[2] - T[i, 2, 3]
+        c0 = zy * dz - zz * dy
+        c1 = zz * dx - zx * dz
+        c2 = zx * dy - zy * dx
+        # J = J_dh A (user coordinates)
         for j in range(n):
-            s = 0.0
-            for k in range(n):
-                s += wk.Jdh[r, k] * ch.A[k, j]
-            J[r, j] = s
+            a = A[i, j]
+            if a != 0.0:
+                J[0, j] += c0 * a
+                J[1, j] += c1 * a
+                J[2, j] += c2 * a
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _forward(ch, qd, qdd, gscale, wk):
     """Forward Newton-Euler recursion (needs ``kinematics_pass`` first)."""
     n = qd.shape[0]
-    _to_dh_rate(ch, qd, wk.qddh)
-    _to_dh_rate(ch, qdd, wk.qdddh)
+    qdv = wk.qddh
+    qddv = wk.qdddh
+    _to_dh_rate(ch, qd, qdv)
+    _to_dh_rate(ch, qdd, qddv)
+    R = wk.R
+    ps = wk.pstar
+    rr = ch.r
+    II = ch.inertia
+    mm = ch.m
+    F = wk.F
+    N = wk.N
+    W = wk.w
+    WD = wk.wd
+    VD = wk.vd
     # previous link's quantities, base: at rest, accelerating upward against gravity
     pwx = 0.0
     pwy = 0.0
@@ -285,75 +329,91 @@ def _forward(ch, qd, qdd, gscale, wk):
     pvy = -gscale * ch.gravity[1]
     pvz = -gscale * ch.gravity[2]
     for i in range(n):
-        R = wk.R[i]
-        qdi = wk.qddh[i]
-        qddi = wk.qdddh[i]
+        qdi = qdv[i]
+        qddi = qddv[i]
+        r00 = R[i, 0, 0]
+        r01 = R[i, 0, 1]
+        r02 = R[i, 0, 2]
+        r10 = R[i, 1, 0]
+        r11 = R[i, 1, 1]
+        r12 = R[i, 1, 2]
+        r20 = R[i, 2, 0]
+        r21 = R[i, 2, 1]
+        r22 = R[i, 2, 2]
         # w_i = R^T (w_{i-1} + z0 qd_i)
         ax = pwx
         ay = pwy
         az = pwz + qdi
-        wx = R[0, 0] * ax + R[1, 0] * ay + R[2, 0] * az
-        wy = R[0, 1] * ax + R[1, 1] * ay + R[2, 1] * az
-        wz = R[0, 2] * ax + R[1, 2] * ay + R[2, 2] * az
+        wx = r00 * ax + r10 * ay + r20 * az
+        wy = r01 * ax + r11 * ay + r21 * az
+        wz = r02 * ax + r12 * ay + r22 * az
         # wd_i = R^T (wd_{i-1} + z0 qdd_i + w_{i-1} x z0 qd_i)
         bx = pdx + pwy * qdi
         by = pdy - pwx * qdi
         bz = pdz + qddi
-        dx = R[0, 0] * bx + R[1, 0] * by + R[2, 0] * bz
-        dy = R[0, 1] * bx + R[1, 1] * by + R[2, 1] * bz
-        dz = R[0, 2] * bx + R[1, 2] * by + R[2, 2] * bz
+        dx = r00 * bx + r10 * by + r20 * bz
+        dy = r01 * bx + r11 * by + r21 * bz
+        dz = r02 * bx + r12 * by + r22 * bz
         # vd_i = wd_i x p* + w_i x (w_i x p*) + R^T vd_{i-1}
-        px = wk.pstar[i, 0]
-        py = wk.pstar[i, 1]
-        pz = wk.pstar[i, 2]
+        px = ps[i, 0]
+        py = ps[i, 1]
+        pz = ps[i, 2]
         cx = wy * pz - wz * py
         cy = wz * px - wx * pz
         cz = wx * py - wy * px
-        vx = dy * pz - dz * py + (wy * cz - wz * cy)
-        vy = dz * px - dx * pz + (wz * cx - wx * cz)
-        vz = dx * py - dy * px + (wx * cy - wy * cx)
-        vx += R[0, 0] * pvx + R[1, 0] * pvy + R[2, 0] * pvz
-        vy += R[0, 1] * pvx + R[1, 1] * pvy + R[2, 1] * pvz
-        vz += R[0, 2] * pvx + R[1, 2] * pvy + R[2, 2] * pvz
+        vx = dy * pz - dz * py + (wy * cz - wz * cy) + r00 * pvx + r10 * pvy + r20 * pvz
+        vy = dz * px - dx * pz + (wz * cx - wx * cz) + r01 * pvx + r11 * pvy + r21 * pvz
+        vz = dx * py - dy * px + (wx * cy - wy * cx) + r02 * pvx + r12 * pvy + r22 * pvz
         # centre of mass acceleration and inertial wrench
-        rx = ch.r[i, 0]
-        ry = ch.r[i, 1]
-        rz = ch.r[i, 2]
+        rx = rr[i, 0]
+        ry = rr[i, 1]
+        rz = rr[i, 2]
         ex = wy * rz - wz * ry
         ey = wz * rx - wx * rz
         ez = wx * ry - wy * rx
-        acx = dy * rz - dz * ry + (wy * ez - wz * ey) + vx
-        acy = dz * rx - dx * rz + (wz * ex - wx * ez) + vy
-        acz = dx * ry - dy * rx + (wx * ey - wy * ex) + vz
-        mi = ch.m[i]
-        wk.F[i, 0] = mi * acx
-        wk.F[i, 1] = mi * acy
-        wk.F[i, 2] = mi * acz
-        I = ch.inertia[i]
-        Iwx = I[0, 0] * wx + I[0, 1] * wy + I[0, 2] * wz
-        Iwy = I[1, 0] * wx + I[1, 1] * wy + I[1, 2] * wz
-        Iwz = I[2, 0] * wx + I[2, 1] * wy + I[2, 2] * wz
-        wk.N[i, 0] = I[0, 0] * dx + I[0, 1] * dy + I[0, 2] * dz + (wy * Iwz - wz * Iwy)
-        wk.N[i, 1] = I[1, 0] * dx + I[1, 1] * dy + I[1, 2] * dz + (wz * Iwx - wx * Iwz)
-        wk.N[i, 2] = I[2, 0] * dx + I[2, 1] * dy + I[2, 2] * dz + (wx * Iwy - wy * Iwx)
-        wk.w[i, 0] = wx
-        wk.w[i, 1] = wy
-        wk.w[i, 2] = wz
-        wk.wd[i, 0] = dx
-        wk.wd[i, 1] = dy
-        wk.wd[i, 2] = dz
-        wk.vd[i, 0] = vx
-        wk.vd[i, 1] = vy
-        wk.vd[i, 2] = vz
+        mi = mm[i]
+        F[i, 0] = mi * (dy * rz - dz * ry + (wy * ez - wz * ey) + vx)
+        F[i, 1] = mi * (dz * rx - dx * rz + (wz * ex - wx * ez) + vy)
+        F[i, 2] = mi * (dx * ry - dy * rx + (wx * ey - wy * ex) + vz)
+        i00 = II[i, 0, 0]
+        i01 = II[i, 0, 1]
+        i02 = II[i, 0, 2]
+        i10 = II[i, 1, 0]
+        i11 = II[i, 1, 1]
+        i12 = II[i, 1, 2]
+        i20 = II[i, 2, 0]
+        i21 = II[i, 2, 1]
+        i22 = II[i, 2, 2]
+        Iwx = i00 * wx + i01 * wy + i02 * wz
+        Iwy = i10 * wx + i11 * wy + i12 * wz
+        Iwz = i20 * wx + i21 * wy + i22 * wz
+        N[i, 0] = i00 * dx + i01 * dy + i02 * dz + (wy * Iwz - wz * Iwy)
+        N[i, 1] = i10 * dx + i11 * dy + i12 * dz + (wz * Iwx - wx * Iwz)
+        N[i, 2] = i20 * dx + i21 * dy + i22 * dz + (wx * Iwy - wy * Iwx)
+        W[i, 0] = wx
+        W[i, 1] = wy
+        W[i, 2] = wz
+        WD[i, 0] = dx
+        WD[i, 1] = dy
+        WD[i, 2] = dz
+        VD[i, 0] = vx
+        VD[i, 1] = vy
+        VD[i, 2] = vz
         pwx, pwy, pwz = wx, wy, wz
         pdx, pdy, pdz = dx, dy, dz
         pvx, pvy, pvz = vx, vy, vz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _backward(ch, qdd, wk, tau):
     """Backward recursion: joint torques in user coordinates, motor inertia added."""
     n = qdd.shape[0]
+    R = wk.R
+    ps = wk.pstar
+    rr = ch.r
+    F = wk.F
+    N = wk.N
+    tdh = wk.tau_dh
     fx = 0.0
     fy = 0.0
     fz = 0.0
@@ -361,15 +421,15 @@ def _backward(ch, qdd, wk, tau):
     ny = 0.0
     nz = 0.0
     for i in range(n - 1, -1, -1):
-        # f, n currently hold link i+1's values in frame i+1; bring them to frame i
+        # f, n hold link i+1's values in frame i+1; bring them to frame i
         if i < n - 1:
-            R = wk.R[i + 1]
-            gx = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
-            gy = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
-            gz = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz
-            hx = R[0, 0] * nx + R[0, 1] * ny + R[0, 2] * nz
-            hy = R[1, 0] * nx + R[1, 1] * ny + R[1, 2] * nz
-            hz = R[2, 0] * nx + R[2, 1] * ny + R[2, 2] * nz
+            j = i + 1
+            gx = R[j, 0, 0] * fx + R[j, 0, 1] * fy + R[j, 0, 2] * fz
+            gy = R[j, 1, 0] * fx + R[j, 1, 1] * fy + R[j, 1, 2] * fz
+            gz = R[j, 2, 0] * fx + R[j, 2, 1] * fy + R[j, 2, 2] * fz
+            hx = R[j, 0, 0] * nx + R[j, 0, 1] * ny + R[j, 0, 2] * nz
+            hy = R[j, 1, 0] * nx + R[j, 1, 1] * ny + R[j, 1, 2] * nz
+            hz = R[j, 2, 0] * nx + R[j, 2, 1] * ny + R[j, 2, 2] * nz
         else:
             gx = 0.0
             gy = 0.0
@@ -377,30 +437,31 @@ def _backward(ch, qdd, wk, tau):
             hx = 0.0
             hy = 0.0
             hz = 0.0
-        px = wk.pstar[i, 0]
-        py = wk.pstar[i, 1]
-        pz = wk.pstar[i, 2]
-        Fx = wk.F[i, 0]
-        Fy = wk.F[i, 1]
-        Fz = wk.F[i, 2]
-        sx = px + ch.r[i, 0]
-        sy = py + ch.r[i, 1]
-        sz = pz + ch.r[i, 2]
+        px = ps[i, 0]
+        py = ps[i, 1]
+        pz = ps[i, 2]
+        Fx = F[i, 0]
+        Fy = F[i, 1]
+        Fz = F[i, 2]
+        sx = px + rr[i, 0]
+        sy = py + rr[i, 1]
+        sz = pz + rr[i, 2]
         # n_i = R n_{i+1} + p* x (R f_{i+1}) + (p* + r) x F + N
-        nx = hx + (py * gz - pz * gy) + (sy * Fz - sz * Fy) + wk.N[i, 0]
-        ny = hy + (pz * gx - px * gz) + (sz * Fx - sx * Fz) + wk.N[i, 1]
-        nz = hz + (px * gy - py * gx) + (sx * Fy - sy * Fx) + wk.N[i, 2]
+        nx = hx + (py * gz - pz * gy) + (sy * Fz - sz * Fy) + N[i, 0]
+        ny = hy + (pz * gx - px * gz) + (sz * Fx - sx * Fz) + N[i, 1]
+        nz = hz + (px * gy - py * gx) + (sx * Fy - sy * Fx) + N[i, 2]
         fx = gx + Fx
         fy = gy + Fy
         fz = gz + Fz
         # joint axis z_{i-1} expressed in frame i is the third row of R_i
-        Ri = wk.R[i]
-        wk.tau_dh[i] = nx * Ri[2, 0] + ny * Ri[2, 1] + nz * Ri[2, 2]
+        tdh[i] = nx * R[i, 2, 0] + ny * R[i, 2, 1] + nz * R[i, 2, 2]
+    A = ch.A
+    jm = ch.jm
     for j in range(n):
         s = 0.0
         for k in range(n):
-            s += ch.A[k, j] * wk.tau_dh[k]
-        tau[j] = s + ch.jm[j] * qdd[j]
+            s += A[k, j] * tdh[k]
+        tau[j] = s + jm[j] * qdd[j]
 
 
 @njit(cache=True)
@@ -411,24 +472,85 @@ def rne_into(ch, q, qd, qdd, gscale, wk, tau):
     _backward(ch, qdd, wk, tau)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _inertia_after_kin(ch, wk, M):
+    """Joint-space inertia from the kinematic pass in ``wk`` (base-frame Jacobian form).
+
+    ``M_dh = sum_k m_k Jv_k^T Jv_k + Jw_k^T (R_k I_k R_k^T) Jw_k`` with the centre-of-mass
+    Jacobians of link ``k`` (columns ``z_i x (c_k - o_i)`` and ``z_i`` for ``i <= k``), then
+    ``M = A^T M_dh A + diag(G^2 Jm)``. Equal to ``n`` Newton-Euler passes with unit
+    accelerations (tested against the toolbox), at a fraction of the cost.
+    """
     n = M.shape[0]
-    for j in range(n):
-        for k in range(n):
-            wk.col[k] = 0.0
-            wk.col2[k] = 0.0
-        wk.col2[j] = 1.0
-        _forward(ch, wk.col, wk.col2, 0.0, wk)
-        _backward(ch, wk.col2, wk, wk.col)
-        for k in range(n):
-            M[k, j] = wk.col[k]
-    # exact symmetry (the columns agree to rounding)
-    for j in range(n):
-        for k in range(j + 1, n):
-            s = 0.5 * (M[j, k] + M[k, j])
-            M[j, k] = s
-            M[k, j] = s
+    Md = wk.L  # (n, n) scratch for M in DH coordinates
+    Jv = wk.Jdh  # (3, n) scratch: centre-of-mass Jacobian of the current link
+    I0 = wk.I0
+    T = wk.T
+    rr = ch.r
+    II = ch.inertia
+    mm = ch.m
+    for i in range(n):
+        for j in range(n):
+            Md[i, j] = 0.0
+    for k in range(n):
+        kk = k + 1
+        rx = rr[k, 0]
+        ry = rr[k, 1]
+        rz = rr[k, 2]
+        cx = T[kk, 0, 0] * rx + T[kk, 0, 1] * ry + T[kk, 0, 2] * rz + T[kk, 0, 3]
+        cy = T[kk, 1, 0] * rx + T[kk, 1, 1] * ry + T[kk, 1, 2] * rz + T[kk, 1, 3]
+        cz = T[kk, 2, 0] * rx + T[kk, 2, 1] * ry + T[kk, 2, 2] * rz + T[kk, 2, 3]
+        # I0 = R I R^T
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for c in range(3):
+                    acc += T[kk, a, c] * (II[k, c, 0] * T[kk, b, 0] + II[k, c, 1] * T[kk, b, 1]
+                                          + II[k, c, 2] * T[kk, b, 2])
+                I0[a, b] = acc
+        mk = mm[k]
+        for i in range(k + 1):
+            zx = T[i, 0, 2]
+            zy = T[i, 1, 2]
+            zz = T[i, 2, 2]
+            dx = cx - T[i, 0, 3]
+            dy = cy - T[i, 1, 3]
+            dz = cz - T[i, 2, 3]
+            Jv[0, i] = zy * dz - zz * dy
+            Jv[1, i] = zz * dx - zx * dz
+            Jv[2, i] = zx * dy - zy * dx
+        for i in range(k + 1):
+            zix = T[i, 0, 2]
+            ziy = T[i, 1, 2]
+            ziz = T[i, 2, 2]
+            wx = I0[0, 0] * zix + I0[0, 1] * ziy + I0[0, 2] * ziz
+            wy = I0[1, 0] * zix + I0[1, 1] * ziy + I0[1, 2] * ziz
+            wz = I0[2, 0] * zix + I0[2, 1] * ziy + I0[2, 2] * ziz
+            j0 = Jv[0, i]
+            j1 = Jv[1, i]
+            j2 = Jv[2, i]
+            for j in range(i + 1):
+                Md[i, j] += (mk * (j0 * Jv[0, j] + j1 * Jv[1, j] + j2 * Jv[2, j])
+                             + T[j, 0, 2] * wx + T[j, 1, 2] * wy + T[j, 2, 2] * wz)
+    for i in range(n):
+        for j in range(i):
+            Md[j, i] = Md[i, j]
+    # user coordinates: M = A^T Md A + diag(jm)
+    A = ch.A
+    jm = ch.jm
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for a in range(n):
+                Aai = A[a, i]
+                if Aai == 0.0:
+                    continue
+                for b in range(n):
+                    acc += Aai * Md[a, b] * A[b, j]
+            if i == j:
+                acc += jm[i]
+            M[i, j] = acc
+            M[j, i] = acc
 
 
 @njit(cache=True)
@@ -439,26 +561,43 @@ def inertia_into(ch, q, wk, M):
 
 
 @njit(cache=True)
+def inertia_after_kin(ch, wk, M):
+    """:func:`inertia_into` reusing the kinematic pass in ``wk`` (same kinematics, any inertia)."""
+    _inertia_after_kin(ch, wk, M)
+
+
+@njit(cache=True)
+def dynamics_after_kin(ch, qd, wk, M, h):
+    """:func:`dynamics_into` reusing the kinematic pass in ``wk``.
+
+    Valid for any chain with the same kinematic parameters (``d, a, alpha, offset, A, b``)
+    as the one that made the pass: a plant that differs from the nominal model only in its
+    masses, inertias, payload or friction.
+    """
+    _inertia_after_kin(ch, wk, M)
+    z = wk.col2  # bind the field once: a NamedTuple field read in a loop costs ~1 us here
+    for k in range(qd.shape[0]):
+        z[k] = 0.0
+    _forward(ch, qd, z, 1.0, wk)
+    _backward(ch, z, wk, h)
+
+
+@njit(cache=True)
 def bias_into(ch, q, qd, gscale, wk, h):
     """``h = C(q, qd) qd + gscale * G(q)``, n-vector."""
     kinematics_pass(ch, q, wk)
-    n = q.shape[0]
-    for k in range(n):
-        wk.col2[k] = 0.0
-    _forward(ch, qd, wk.col2, gscale, wk)
-    _backward(ch, wk.col2, wk, h)
+    z = wk.col2
+    for k in range(q.shape[0]):
+        z[k] = 0.0
+    _forward(ch, qd, z, gscale, wk)
+    _backward(ch, z, wk, h)
 
 
 @njit(cache=True)
 def dynamics_into(ch, q, qd, wk, M, h):
     """Inertia matrix and bias ``h = C qd + G`` at one configuration (one kinematic pass)."""
     kinematics_pass(ch, q, wk)
-    _inertia_after_kin(ch, wk, M)
-    n = q.shape[0]
-    for k in range(n):
-        wk.col2[k] = 0.0
-    _forward(ch, qd, wk.col2, 1.0, wk)
-    _backward(ch, wk.col2, wk, h)
+    dynamics_after_kin(ch, qd, wk, M, h)
 
 
 @njit(cache=True, inline="always")
@@ -475,10 +614,13 @@ def friction_into(ch, qd, out):
     """
     n = qd.shape[0]
     eps = ch.friction_smoothing
+    cp = ch.coulomb_pos
+    cn = ch.coulomb_neg
+    vis = ch.viscous
     for i in range(n):
         s = _smooth_sign(qd[i], eps)
-        c = ch.coulomb_pos[i] if s >= 0.0 else ch.coulomb_neg[i]
-        out[i] = -(ch.viscous[i] * qd[i] + c * s)
+        c = cp[i] if s >= 0.0 else cn[i]
+        out[i] = -(vis[i] * qd[i] + c * s)
 
 
 @njit(cache=True)
@@ -489,28 +631,37 @@ def tool_accel_into(ch, q, qd, qdd, wk, p, a):
     Cartesian accelerations into joint accelerations.
     """
     kinematics_pass(ch, q, wk)
+    tool_accel_after_kin(ch, qd, qdd, wk, p, a)
+
+
+@njit(cache=True)
+def tool_accel_after_kin(ch, qd, qdd, wk, p, a):
+    """:func:`tool_accel_into` reusing the kinematic pass in ``wk``."""
     _forward(ch, qd, qdd, 0.0, wk)
-    n = q.shape[0]
-    _flange_from_T(ch, wk.T[n], p)
+    n = qd.shape[0]
+    T = wk.T
+    _flange(ch, T, n, p)
     i = n - 1
     tx = ch.tool[0, 3]
     ty = ch.tool[1, 3]
     tz = ch.tool[2, 3]
-    wx = wk.w[i, 0]
-    wy = wk.w[i, 1]
-    wz = wk.w[i, 2]
-    dx = wk.wd[i, 0]
-    dy = wk.wd[i, 1]
-    dz = wk.wd[i, 2]
+    W = wk.w
+    WD = wk.wd
+    VD = wk.vd
+    wx = W[i, 0]
+    wy = W[i, 1]
+    wz = W[i, 2]
+    dx = WD[i, 0]
+    dy = WD[i, 1]
+    dz = WD[i, 2]
     cx = wy * tz - wz * ty
     cy = wz * tx - wx * tz
     cz = wx * ty - wy * tx
-    ax = dy * tz - dz * ty + (wy * cz - wz * cy) + wk.vd[i, 0]
-    ay = dz * tx - dx * tz + (wz * cx - wx * cz) + wk.vd[i, 1]
-    az = dx * ty - dy * tx + (wx * cy - wy * cx) + wk.vd[i, 2]
-    Tn = wk.T[n]
+    ax = dy * tz - dz * ty + (wy * cz - wz * cy) + VD[i, 0]
+    ay = dz * tx - dx * tz + (wz * cx - wx * cz) + VD[i, 1]
+    az = dx * ty - dy * tx + (wx * cy - wy * cx) + VD[i, 2]
     for r in range(3):
-        a[r] = Tn[r, 0] * ax + Tn[r, 1] * ay + Tn[r, 2] * az
+        a[r] = T[n, r, 0] * ax + T[n, r, 1] * ay + T[n, r, 2] * az
 
 
 @njit(cache=True)

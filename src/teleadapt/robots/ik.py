@@ -80,9 +80,33 @@ def _wrap_near(theta, near):
     return theta + TWO_PI * np.round((near - theta) / TWO_PI)
 
 
+@njit(cache=True, inline="always")
+def _limit_violation(Q, row, qlim, coupled, coupled_lim):
+    """Sum of how far ``Q[row]`` lies outside its box and coupled (row . q) ranges.
+
+    Takes the row index rather than a row view (views cost reference counting in numba).
+    """
+    v = 0.0
+    n = qlim.shape[0]
+    for i in range(n):
+        if Q[row, i] < qlim[i, 0]:
+            v += qlim[i, 0] - Q[row, i]
+        elif Q[row, i] > qlim[i, 1]:
+            v += Q[row, i] - qlim[i, 1]
+    for r in range(coupled.shape[0]):
+        s = 0.0
+        for i in range(n):
+            s += coupled[r, i] * Q[row, i]
+        if s < coupled_lim[r, 0]:
+            v += coupled_lim[r, 0] - s
+        elif s > coupled_lim[r, 1]:
+            v += s - coupled_lim[r, 1]
+    return v
+
+
 @njit(cache=True)
-def _limit_violation(q, qlim, coupled, coupled_lim):
-    """Sum of how far ``q`` lies outside its box and coupled (row . q) ranges."""
+def _violation_of(q, qlim, coupled, coupled_lim):
+    """:func:`_limit_violation` of a single vector."""
     v = 0.0
     n = q.shape[0]
     for i in range(n):
@@ -129,7 +153,7 @@ def _clip_to_limits(q, qlim, coupled, coupled_lim):
             q[last] = qlim[last, 1]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _choose(cands, ncand, q_near, qlim, coupled, coupled_lim, q_out):
     """Pick the in-range candidate nearest ``q_near``; else clip the nearest one."""
     n = q_near.shape[0]
@@ -142,7 +166,7 @@ def _choose(cands, ncand, q_near, qlim, coupled, coupled_lim, q_out):
                 ok = False
         if not ok:
             continue
-        if _limit_violation(cands[c], qlim, coupled, coupled_lim) > 1e-12:
+        if _limit_violation(cands, c, qlim, coupled, coupled_lim) > 1e-12:
             continue
         d = 0.0
         for i in range(n):
@@ -163,7 +187,7 @@ def _choose(cands, ncand, q_near, qlim, coupled, coupled_lim, q_out):
                 ok = False
         if not ok:
             continue
-        v = _limit_violation(cands[c], qlim, coupled, coupled_lim)
+        v = _limit_violation(cands, c, qlim, coupled, coupled_lim)
         d = 0.0
         for i in range(n):
             d += (cands[c, i] - q_near[i]) ** 2
@@ -181,7 +205,7 @@ def _choose(cands, ncand, q_near, qlim, coupled, coupled_lim, q_out):
     return IK_JOINT_LIMIT
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _planar_2link(u, v, l1, l2, margin):
     """Radius-clipped planar 2-link target. Returns (u, v, clipped)."""
     rho = np.sqrt(u * u + v * v)
@@ -368,7 +392,7 @@ def _ik_numeric(ch, wk, p, q_near, qlim, coupled, coupled_lim, q_out, J, e, tmp)
     for r in range(3):
         err += (p[r] - e[r]) ** 2
     if err > 1e-12:
-        return IK_UNREACHABLE if _limit_violation(q_out, qlim, coupled, coupled_lim) <= 1e-12 else IK_JOINT_LIMIT
+        return IK_UNREACHABLE if _violation_of(q_out, qlim, coupled, coupled_lim) <= 1e-12 else IK_JOINT_LIMIT
     return IK_OK
 
 
