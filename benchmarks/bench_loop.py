@@ -55,6 +55,10 @@ def main():
         tps, us = ticks_per_second(sc.override(changes))
         out[label] = {"ticks_per_s": tps, "us_per_tick": us}
         print(f"{label:32s} {tps:10.0f} ticks/s  {us:6.2f} us/tick")
+    cost = out["compensators_on"]["us_per_tick"] - out["compensators_off"]["us_per_tick"]
+    out["compensator_cost_us_per_tick"] = cost
+    out["compensator_cost_fraction_of_tick"] = cost / out["compensators_on"]["us_per_tick"]
+    print(f"compensators cost {cost:.2f} us per tick ({100 * cost / out['compensators_on']['us_per_tick']:.0f} % of it)")
     tps, us = ticks_per_second(sc, record=False)
     out["no_recording"] = {"ticks_per_s": tps, "us_per_tick": us}
     print(f"{'no_recording':32s} {tps:10.0f} ticks/s  {us:6.2f} us/tick")
