@@ -204,22 +204,10 @@ def workspace(
 def _write_json(data: dict, path: Path) -> Path:
     """Write ``data`` as JSON atomically (temporary file in the same folder, then rename)."""
     import json
-    import os
-    import tempfile
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    from teleadapt.trace import atomic_write_text
+
+    return atomic_write_text(path, json.dumps(data, indent=2))
 
 
 def _register_extensions() -> None:

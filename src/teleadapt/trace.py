@@ -8,6 +8,7 @@ pandas DataFrame (``X_f_x``, ``X_f_y``, ...) for analysis.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -16,30 +17,36 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Trace", "load_trace", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["Trace", "load_trace", "atomic_open", "atomic_write_bytes", "atomic_write_text"]
 
 _FORMAT = "teleadapt-trace/1"
 
 
-def _atomic_target(path: Path):
+@contextlib.contextmanager
+def atomic_open(path):
+    """Open a temporary file beside ``path`` for binary writing; on success rename it onto
+    ``path`` (readable like a normal new file), on any error remove it. Yields ``(f, path)``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    return path, fd, tmp
-
-
-def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path, fd, tmp = _atomic_target(path)
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            yield f, path
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600 files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return path
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    with atomic_open(path) as (f, p):
+        f.write(data)
+    return p
 
 
 def atomic_write_text(path, text: str) -> Path:
@@ -114,16 +121,9 @@ class Trace:
             "meta": self.meta,
             "order": list(self.signals),
         }
-        path, fd, tmp = _atomic_target(path)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(f, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
-                                    **self.signals)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_open(path) as (f, path):
+            np.savez_compressed(f, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+                                **self.signals)
         return path
 
     def to_dataframe(self):

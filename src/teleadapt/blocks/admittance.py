@@ -29,6 +29,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from teleadapt._checks import checked_float
+
 __all__ = [
     "AdmittanceParams",
     "admittance",
@@ -38,19 +40,7 @@ __all__ = [
 ]
 
 
-def _finite_float(name: str, value, lo: float, hi: float, *, lo_open=False,
-                  unit: str = "") -> float:
-    """``float(value)`` if finite and in ``[lo, hi]`` (``(lo, hi]``), else a ``ValueError``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a number, got {value!r}") from None
-    lo_ok = v > lo if lo_open else v >= lo
-    if not (np.isfinite(v) and lo_ok and v <= hi):
-        lb = "(" if lo_open else "["
-        allowed = f"{lb}{lo:g}, {hi:g}] {unit}".rstrip()
-        raise ValueError(f"{name}: got {value!r}, allowed range {allowed}")
-    return v
+_finite_float = checked_float
 
 
 class AdmittanceParams(NamedTuple):

@@ -78,6 +78,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from teleadapt._checks import checked_float
+
 __all__ = [
     "WRLSParams",
     "wrls",
@@ -122,22 +124,7 @@ OUT_GATE = 5  # 1.0 when the gate is open
 N_OUT = 6
 
 
-def _finite_float(name: str, value, lo: float, hi: float, *, lo_open=False, hi_open=False,
-                  unit: str = "", allow_inf: bool = False) -> float:
-    """``float(value)`` if within the range, else a ``ValueError`` naming it."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a number, got {value!r}") from None
-    lo_ok = v > lo if lo_open else v >= lo
-    hi_ok = v < hi if hi_open else v <= hi
-    finite_ok = np.isfinite(v) or (allow_inf and v == np.inf)
-    if not (finite_ok and not np.isnan(v) and lo_ok and hi_ok):
-        lb = "(" if lo_open else "["
-        rb = ")" if hi_open else "]"
-        allowed = f"{lb}{lo:g}, {hi:g}{rb} {unit}".rstrip()
-        raise ValueError(f"{name}: got {value!r}, allowed range {allowed}")
-    return v
+_finite_float = checked_float
 
 
 class WRLSParams(NamedTuple):

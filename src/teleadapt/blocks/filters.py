@@ -44,6 +44,8 @@ import scipy.linalg
 import scipy.signal
 from numba import njit
 
+from teleadapt._checks import checked_float
+
 __all__ = [
     "ButterworthParams",
     "butterworth",
@@ -66,21 +68,7 @@ METHOD_BILINEAR = 1.0
 _METHODS = {"zoh": METHOD_ZOH, "bilinear": METHOD_BILINEAR}
 
 
-def _finite_float(name: str, value, lo: float, hi: float, *, lo_open=False, hi_open=False,
-                  unit: str = "") -> float:
-    """``float(value)`` if finite and within the range, else a ``ValueError`` naming it."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a number, got {value!r}") from None
-    lo_ok = v > lo if lo_open else v >= lo
-    hi_ok = v < hi if hi_open else v <= hi
-    if not (np.isfinite(v) and lo_ok and hi_ok):
-        lb = "(" if lo_open else "["
-        rb = ")" if hi_open else "]"
-        allowed = f"{lb}{lo:g}, {hi:g}{rb} {unit}".rstrip()
-        raise ValueError(f"{name}: got {value!r}, allowed range {allowed}")
-    return v
+_finite_float = checked_float
 
 
 # ---------------------------------------------------------------------------------------
