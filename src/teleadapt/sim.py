@@ -26,7 +26,7 @@ from teleadapt.scenario import Move, Push, Scenario
 from teleadapt.trace import Trace
 from teleadapt.workspace import Mapping
 
-__all__ = ["Built", "build", "simulate", "models", "run_built"]
+__all__ = ["Built", "build", "simulate", "models", "run_built", "records_to_trace"]
 
 
 def _vec3(x) -> np.ndarray:
@@ -162,6 +162,19 @@ def build(sc: Scenario) -> Built:
     return Built(sc, P, state, n_ticks, mods, mp)
 
 
+def records_to_trace(rec: np.ndarray, *, scenario: dict, meta: dict) -> Trace:
+    """Record rows written by :func:`teleadapt.loop.advance` -> a :class:`Trace` (time first)."""
+    idx = channel_index()
+    signals, units, desc = {}, {}, {}
+    for name, w, unit, d in CHANNELS:
+        col = rec[:, idx[name]]
+        signals[name] = col[:, 0].copy() if w == 1 else col.copy()
+        units[name] = unit
+        desc[name] = d
+    order = ["t"] + [k for k in signals if k != "t"]
+    return Trace({k: signals[k] for k in order}, units, desc, scenario, meta)
+
+
 def run_built(b: Built, *, progress=None, chunk: int = 20_000) -> Trace:
     """Run a built scenario to its end and return the trace.
 
@@ -184,18 +197,6 @@ def run_built(b: Built, *, progress=None, chunk: int = 20_000) -> Trace:
         if b.state.flags[0]:
             break
     rec = rec[:pos]
-    idx = channel_index()
-    signals = {}
-    units = {}
-    desc = {}
-    for name, w, unit, d in CHANNELS:
-        col = rec[:, idx[name]]
-        signals[name] = col[:, 0].copy() if w == 1 else col.copy()
-        units[name] = unit
-        desc[name] = d
-    # time first
-    order = ["t"] + [k for k in signals if k != "t"]
-    signals = {k: signals[k] for k in order}
     meta = {
         "ticks": int(b.state.tick[0]),
         "loop_wall_s": wall,
@@ -205,7 +206,7 @@ def run_built(b: Built, *, progress=None, chunk: int = 20_000) -> Trace:
         "dt": b.scenario.dt,
         "record_every": every,
     }
-    return Trace(signals, units, desc, b.scenario.to_dict(), meta)
+    return records_to_trace(rec, scenario=b.scenario.to_dict(), meta=meta)
 
 
 def simulate(sc: Scenario, *, progress=None) -> Trace:
