@@ -60,7 +60,7 @@ def _load(spec: str, sets: list[str] | None):
         if sets:
             sc = sc.override(_parse_sets(sets))
     except ScenarioError as e:
-        console.print(f"[red]error:[/red] {e}", highlight=False)
+        console.print(f"[red]error:[/red] {e}", highlight=False, markup=True, soft_wrap=True)
         raise typer.Exit(2) from None
     return sc
 
@@ -101,14 +101,12 @@ def run(
     json_: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON on stdout.")] = False,
 ) -> None:
     """Run one scenario: writes trace.npz, metrics.json, scenario.toml and the fig. 8 panels."""
-    import json
-
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from teleadapt.metrics import compute_metrics
     from teleadapt.plots import fig8_panels, save_figure
     from teleadapt.sim import build, run_built
-    from teleadapt.trace import atomic_write_text
+    from teleadapt.trace import atomic_write_text, json_dumps
 
     sc = _load(spec, set_)
     out = out or Path("teleadapt-out") / sc.name
@@ -124,13 +122,13 @@ def run(
         trace = run_built(b)
     metrics = compute_metrics(trace)
     paths = [trace.save(out / "trace.npz"),
-             atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2)),
+             atomic_write_text(out / "metrics.json", json_dumps(metrics)),
              atomic_write_text(out / "scenario.toml", sc.to_toml())]
     formats = ("png", "svg") if svg else ("png",)
     for k, fig in fig8_panels(trace).items():
         paths += save_figure(fig, out / f"fig8{k}", formats=formats)
     if json_:
-        typer.echo(json.dumps(metrics, indent=2))
+        typer.echo(json_dumps(metrics))
     elif not quiet:
         _print_metrics(sc.name, metrics)
         for p in paths:
@@ -203,11 +201,9 @@ def workspace(
 
 def _write_json(data: dict, path: Path) -> Path:
     """Write ``data`` as JSON atomically (temporary file in the same folder, then rename)."""
-    import json
+    from teleadapt.trace import atomic_write_text, json_dumps
 
-    from teleadapt.trace import atomic_write_text
-
-    return atomic_write_text(path, json.dumps(data, indent=2))
+    return atomic_write_text(path, json_dumps(data))
 
 
 def _register_extensions() -> None:

@@ -240,6 +240,7 @@ class LoopState(NamedTuple):
     obj_surf: np.ndarray  # (3,) surface the reference uses on a constrained axis, m
     obj_trusted: np.ndarray  # (3, 2) last trusted [K^, B^] per axis
     obj_pen: np.ndarray  # (3,) commanded penetration while learning, m
+    blend: np.ndarray  # (3, 4) per axis [active, anchor (m), start (s), duration (s)] of a transfer
     est_out: np.ndarray  # (3, N_OUT) estimator outputs
     nn_l: object
     nn_f: object
@@ -260,6 +261,8 @@ def make_state(P: LoopParams, *, ql0, qdl0, qf0, qdf0, op_state, est_state, adm_
                nn_l, nn_f) -> LoopState:
     """Allocate a state at rest at the given postures (Python side, once per run)."""
     v = np.zeros((N_V, 3))
+    wk = dh.make_work(3)
+    dh.fkine_into(P.f_nom, np.asarray(qf0, float), wk, v[V.X_r])  # the reference starts at the follower
     v[V.q_l] = ql0
     v[V.qd_l] = qdl0
     v[V.q_f] = qf0
@@ -288,6 +291,7 @@ def make_state(P: LoopParams, *, ql0, qdl0, qf0, qdf0, op_state, est_state, adm_
         obj_surf=np.zeros(3),
         obj_trusted=np.zeros((3, 2)),
         obj_pen=np.zeros(3),
+        blend=np.zeros((3, 4)),
         est_out=np.zeros((3, 6)),
         nn_l=nn_l,
         nn_f=nn_f,
@@ -355,6 +359,50 @@ def _joint_target(P_kind, P_params, ch, wk, qlim, cp, cl, X, Xd, Xdd, q_prev, q,
     return status, det
 
 
+@njit(cache=True, inline="always")
+def _start_blend(v, a, blend, vmax, t):
+    """Begin a bumpless transfer of axis ``a`` from its previous reference to the mapped leader."""
+    d0 = v[V.X_m, a] - v[V.X_r, a]
+    if abs(d0) < 1e-9:
+        blend[a, 0] = 0.0
+        return
+    blend[a, 0] = 1.0
+    blend[a, 1] = v[V.X_r, a]  # anchor
+    blend[a, 2] = t
+    T = 1.875 * abs(d0) / vmax  # a minimum-jerk blend peaks at 1.875 d0 / T
+    blend[a, 3] = T if T > 0.2 else 0.2
+
+
+@njit(cache=True, inline="always")
+def _free_reference(v, a, blend, t):
+    """Free axis: the mapped leader, after a bumpless transfer where one is under way.
+
+    A transfer (at the start, the robots being apart, and when a contact ends) moves the
+    reference from its anchor ``X_a`` (the previous reference) to the mapped leader along a
+    minimum-jerk blend, ``X_r = X_a + (X_m - X_a) s(tau)``, so that position, velocity and
+    acceleration stay continuous even while the mapped leader moves.
+    """
+    xm = v[V.X_m, a]
+    if blend[a, 0] > 0.0:
+        T = blend[a, 3]
+        tau = (t - blend[a, 2]) / T
+        if tau < 1.0:
+            xa = blend[a, 1]
+            t2 = tau * tau
+            sv = t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+            sd = t2 * (30.0 + tau * (-60.0 + 30.0 * tau)) / T
+            sdd = tau * (60.0 + tau * (-180.0 + 120.0 * tau)) / (T * T)
+            d = xm - xa
+            v[V.X_r, a] = xa + d * sv
+            v[V.Xd_r, a] = v[V.Xd_m, a] * sv + d * sd
+            v[V.Xdd_r, a] = v[V.Xdd_m, a] * sv + 2.0 * v[V.Xd_m, a] * sd + d * sdd
+            return
+        blend[a, 0] = 0.0
+    v[V.X_r, a] = xm
+    v[V.Xd_r, a] = v[V.Xd_m, a]
+    v[V.Xdd_r, a] = v[V.Xdd_m, a]
+
+
 @njit(cache=True)
 def _plant_accel(ch, wk, q, qd, tau, J, F_ext, qlim, cp, cl, stop_k, stop_b, M, h, fric, out, have_dyn):
     """``qdd = M^-1 (tau + J^T F_ext + tau_friction + tau_stops - C qd - G)``.
@@ -396,11 +444,12 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     -------
     int
         The next free record row. ``S.flags[0]`` is set (and the run stops) if a state
-        turned non-finite.
+        turned non-finite or diverged (a joint beyond 1000 rad or 1e5 rad/s).
     """
     # bind every field once: reading a NamedTuple's array field inside a loop re-creates
     # the array struct (with reference counting) each time and costs up to a microsecond
     s_adm = S.adm
+    s_blend = S.blend
     s_bw = S.bw
     s_bwd = S.bwd
     s_est = S.est
@@ -432,6 +481,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     p_map_S = P.map_S
     p_map_T = P.map_T
     p_env_normal = P.env.normal
+    p_transfer = P.sel.transfer_speed
     v = s_v
     dt = P.dt
     if s_tick[0] == 0:
@@ -481,9 +531,9 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
             j = s_obj_axis_of[a]
             if j < 0:
                 # no object on this axis: always free
-                v[V.X_r, a] = v[V.X_m, a]
-                v[V.Xd_r, a] = v[V.Xd_m, a]
-                v[V.Xdd_r, a] = v[V.Xdd_m, a]
+                if tick == 0:
+                    _start_blend(v, a, s_blend, p_transfer, t)
+                _free_reference(v, a, s_blend, t)
                 v[V.X_adm, a] = np.nan
                 v[V.sel, a] = 0.0
                 v[V.K_hat, a] = np.nan
@@ -501,7 +551,8 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
             state = int(s_obj_sel[a])
             fh_n = n * v[V.F_hf, a]
             leader_pen = n * (v[V.X_m, a] - s_obj_surf[a])
-            new, ev = selection_update(P.sel, state, n * v[V.F_em, a], fh_n, leader_pen, gate)
+            leader_lead = n * (v[V.X_m, a] - v[V.X_f, a])
+            new, ev = selection_update(P.sel, state, n * v[V.F_em, a], fh_n, leader_pen, leader_lead, gate)
             if ev == EV_ENTER:
                 estimator_reset(P.est, s_est, a, v[V.X_f, a])
                 estimator_outputs(P.est, s_est, a, s_est_out[a])
@@ -538,9 +589,9 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                 v[V.Xdd_r, a] = n * v[V.t5, 2]
             else:
                 v[V.X_adm, a] = np.nan
-                v[V.X_r, a] = v[V.X_m, a]
-                v[V.Xd_r, a] = v[V.Xd_m, a]
-                v[V.Xdd_r, a] = v[V.Xdd_m, a]
+                if ev == EV_EXIT or tick == 0:
+                    _start_blend(v, a, s_blend, p_transfer, t)  # no jump to a distant mapped leader
+                _free_reference(v, a, s_blend, t)
                 if new == LEARN:
                     # before the estimate is trusted the follower neither follows the (soft,
                     # deeper) mapped leader nor jumps back: its penetration integrates the
@@ -676,11 +727,15 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                 row[c + r] = s_sc[r]
             rec_pos += 1
         s_tick[0] = tick + 1
+        # stop on a non-finite state, or one so far out that it can only be a diverging loop
         finite = True
         for i in range(3):
-            if not (np.isfinite(v[V.q_l, i]) and np.isfinite(v[V.qd_l, i]) and np.isfinite(v[V.q_f, i])
-                    and np.isfinite(v[V.qd_f, i])):
-                finite = False
+            ql = v[V.q_l, i]
+            qf = v[V.q_f, i]
+            wl = v[V.qd_l, i]
+            wf = v[V.qd_f, i]
+            if not (abs(ql) < 1e3 and abs(qf) < 1e3 and abs(wl) < 1e5 and abs(wf) < 1e5):
+                finite = False  # also catches NaN (comparisons are False)
         if not finite:
             s_flags[0] = 1.0
             break

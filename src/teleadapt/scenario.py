@@ -15,6 +15,8 @@ leader with the inverse of eq. 9.
 from __future__ import annotations
 
 import copy
+import json
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -45,7 +47,7 @@ class ScenarioError(ValueError):
 
 
 class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, strict=True)
 
 
 class Gains(_M):
@@ -59,17 +61,17 @@ class Gains(_M):
 class LeaderGains(Gains):
     """Leader PID gains, sec. 5: K_p,l = 400 I, K_v,l = 0.1 I, K_i,l = 0."""
 
-    kp: NonNeg3 = 400.0
-    kv: NonNeg3 = 0.1
-    ki: NonNeg3 = 0.0
+    kp: NonNeg3 = Field(400.0, description="proportional gain K_p (1/s^2)")
+    kv: NonNeg3 = Field(0.1, description="derivative gain K_v (1/s)")
+    ki: NonNeg3 = Field(0.0, description="integral gain K_i (1/s^3)")
 
 
 class FollowerGains(Gains):
     """Follower PID gains, sec. 5: K_p,f = 800 I, K_v,f = 40 I, K_i,f = 0."""
 
-    kp: NonNeg3 = 800.0
-    kv: NonNeg3 = 40.0
-    ki: NonNeg3 = 0.0
+    kp: NonNeg3 = Field(800.0, description="proportional gain K_p (1/s^2)")
+    kv: NonNeg3 = Field(40.0, description="derivative gain K_v (1/s)")
+    ki: NonNeg3 = Field(0.0, description="integral gain K_i (1/s^3)")
 
 
 class Perturbation(_M):
@@ -113,27 +115,29 @@ class Stops(_M):
 class LeaderCompensator(Compensator):
     """Leader NNC, sec. 5: K_Nl,p = 5, K_Nl,i = 0.07 (training: see docs/compensator.md)."""
 
-    kp: NonNeg3 = 5.0
-    ki: NonNeg3 = 0.07
-    training: Literal["printed", "feedback"] = "feedback"
-    integral: Literal["sum", "time"] = "time"
+    kp: NonNeg3 = Field(5.0, description="output gain K_N,p")
+    ki: NonNeg3 = Field(0.07, description="output gain K_N,i")
+    training: Literal["printed", "feedback"] = Field(
+        "feedback", description="Phi with e'' ('printed', diverges on the Omni) or the feedback command only")
+    integral: Literal["sum", "time"] = Field(
+        "time", description="integral of tau_N as a time integral (as printed) or a per-tick sum")
 
 
 class FollowerCompensator(Compensator):
     """Follower NNC, sec. 5: K_Nf,p = 1.5, K_Nf,i = 0.01."""
 
-    kp: NonNeg3 = 1.5
-    ki: NonNeg3 = 0.01
+    kp: NonNeg3 = Field(1.5, description="output gain K_N,p")
+    ki: NonNeg3 = Field(0.01, description="output gain K_N,i")
 
 
 class LeaderStops(Stops):
-    stiffness: NonNeg = 5.0
-    damping: NonNeg = 0.05
+    stiffness: NonNeg = Field(5.0, description="N m/rad")
+    damping: NonNeg = Field(0.05, description="N m s/rad")
 
 
 class FollowerStops(Stops):
-    stiffness: NonNeg = 2000.0
-    damping: NonNeg = 50.0
+    stiffness: NonNeg = Field(2000.0, description="N m/rad")
+    damping: NonNeg = Field(50.0, description="N m s/rad")
 
 
 class Leader(_M):
@@ -193,6 +197,7 @@ class Operator(_M):
     vmax: float = Field(0.1, gt=0.0, le=10.0, description="push depth rate limit (leader frame), m/s")
     approach_speed: float = Field(0.01, gt=0.0, le=10.0, description="push depth rate limit until contact is felt (leader frame), m/s")
     touch_force: float = Field(0.15, ge=0.0, le=100.0, description="force along the normal at which the operator feels contact, N")
+    response_time: float = Field(0.05, gt=0.0, le=10.0, description="lag with which the hand's push speed follows the commanded rate, s")
     actions: list[Annotated[Union[Move, Push], Field(discriminator="kind")]] = []
 
 
@@ -205,7 +210,18 @@ class Obj(_M):
     rest: float = Field(ge=-10.0, le=10.0, description="surface position x_e, m")
     stiffness: float = Field(ge=0.0, le=1e7, description="K, N/m")
     damping: float = Field(0.0, ge=0.0, le=1e6, description="B, N s/m")
-    lateral: dict[Literal["x", "y", "z"], Annotated[list[float], Field(min_length=2, max_length=2)]] = {}
+    lateral: dict[Literal["x", "y", "z"], Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(
+        {}, description="extent on the other axes, {axis = [lo, hi]} in m (default: unbounded)")
+
+    @model_validator(mode="after")
+    def _check_lateral(self):
+        for ax, (lo, hi) in self.lateral.items():
+            if ax == self.axis:
+                raise ValueError(f"lateral.{ax}: an object's extent is given on the two other axes, "
+                                 f"not on its own axis {self.axis!r}")
+            if not lo < hi:
+                raise ValueError(f"lateral.{ax}: [{lo}, {hi}] needs lo < hi (m)")
+        return self
 
 
 class Sensor(_M):
@@ -228,6 +244,13 @@ class Estimator(_M):
     gate_close_residual: float = Field(0.1, gt=0.0)
     gate_max_k_std: float = Field(0.01, gt=0.0)
 
+    @model_validator(mode="after")
+    def _check_gate(self):
+        if self.gate_close_residual < self.gate_max_residual:
+            raise ValueError(f"gate_close_residual ({self.gate_close_residual}) must be >= gate_max_residual "
+                             f"({self.gate_max_residual}): the gate closes above the residual it opens below")
+        return self
+
 
 class Filter(_M):
     """Butterworth of eq. 27."""
@@ -247,6 +270,7 @@ class Selection(_M):
     leave_force: float = Field(0.1, ge=0.0, le=100.0, description="operator force below which a contact may end, N")
     learn_rate: float = Field(0.01, ge=0.0, le=10.0, description="penetration rate per newton of force error before the estimate is trusted, m/(N s); 0 holds the penetration")
     exit_margin: float = Field(0.005, ge=0.0, le=1.0, description="mapped leader this far outside the object ends a contact even if the follower still presses, m")
+    transfer_speed: float = Field(0.5, gt=0.0, le=10.0, description="peak speed of the bumpless transfer to the mapped leader at the start and after a contact, m/s")
 
 
 class Channel(_M):
@@ -278,6 +302,9 @@ class Scenario(_M):
 
     @model_validator(mode="after")
     def _check_actions(self):
+        if not self.filter.cutoff_hz < 0.5 / self.dt:
+            raise ValueError(f"filter.cutoff_hz: {self.filter.cutoff_hz} Hz must be below the Nyquist frequency "
+                             f"{0.5 / self.dt:g} Hz of dt = {self.dt} s")
         last = -np.inf
         for i, a in enumerate(self.operator.actions):
             where = f"operator.actions[{i}]"
@@ -350,6 +377,14 @@ def deep_merge(base: dict, over: dict) -> dict:
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
             out[k] = deep_merge(out[k], v)
+        elif isinstance(v, dict) and isinstance(out.get(k), list) and v and all(str(i).isdigit() for i in v):
+            # {"objects": {"0": {...}}}: change single elements of a list ("objects.0.stiffness")
+            lst = out[k]
+            for i, item in v.items():
+                i = int(i)
+                if not 0 <= i < len(lst):
+                    raise ScenarioError(f"{k}.{i}: no such element ({k} has {len(lst)}, counted from 0)")
+                lst[i] = deep_merge(lst[i], item) if isinstance(item, dict) and isinstance(lst[i], dict) else item
         else:
             out[k] = copy.deepcopy(v)
     return out
@@ -366,22 +401,87 @@ def _undot(d: dict) -> dict:
     return out
 
 
+def _field_range(loc: tuple) -> str:
+    """The allowed range of the field at ``loc`` (e.g. ``(0, 1]``), from the model's metadata."""
+    import annotated_types as at
+
+    model: Any = Scenario
+    info = None
+    for part in loc:
+        if isinstance(part, int) or model is None:
+            continue
+        fields = getattr(model, "model_fields", {})
+        if part not in fields:
+            model = None
+            continue
+        info = fields[part]
+        ann = info.annotation
+        model = None
+        for cand in (ann, *getattr(ann, "__args__", ())):
+            for c in (cand, *getattr(cand, "__args__", ())):
+                if isinstance(c, type) and issubclass(c, BaseModel):
+                    model = c
+    if info is None:
+        return ""
+    lo = hi = None
+    lo_open = hi_open = False
+    metas = list(info.metadata)
+    ann = info.annotation
+    for a in (ann, *getattr(ann, "__args__", ())):
+        for md in getattr(a, "__metadata__", ()):
+            # Field(...) inside Annotated carries its constraints in its own metadata
+            metas += list(getattr(md, "metadata", [md]))
+    for m in metas:
+        if isinstance(m, at.Gt):
+            lo, lo_open = m.gt, True
+        elif isinstance(m, at.Ge):
+            lo, lo_open = m.ge, False
+        elif isinstance(m, at.Lt):
+            hi, hi_open = m.lt, True
+        elif isinstance(m, at.Le):
+            hi, hi_open = m.le, False
+    if lo is None and hi is None:
+        return ""
+    left = ("(" if lo_open else "[") + (f"{lo:g}" if lo is not None else "-inf")
+    right = (f"{hi:g}" if hi is not None else "inf") + (")" if hi_open else "]")
+    if hi is None:
+        right = "inf)"
+    if lo is None:
+        left = "(-inf"
+    return f"{left}, {right}"
+
+
 def _format_error(e: ValidationError, source: str) -> str:
     lines = [f"{source}: invalid scenario"]
-    for err in e.errors():
-        loc = ".".join(str(x) for x in err["loc"] if not (isinstance(x, str) and x in ("move", "push")))
+    errors = e.errors()
+    range_locs = {tuple(x for x in err["loc"][:3]) for err in errors
+                  if err["type"] in ("greater_than", "greater_than_equal", "less_than", "less_than_equal")}
+    seen = set()
+    for err in errors:
+        # a number-or-list field reports both branches; the range is the useful one
+        if err["type"] == "list_type" and tuple(err["loc"][:3]) in range_locs:
+            continue
+        # drop pydantic's internal location parts (union branches, constrained types)
+        parts = [x for x in err["loc"] if not (isinstance(x, str) and (x in ("move", "push") or "[" in x
+                                                                        or "-" in x or "function" in x))]
+        loc = ".".join(str(x) for x in parts)
         msg = err["msg"]
-        ctx = err.get("ctx") or {}
-        rng = []
-        for key, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
-            if key in ctx:
-                rng.append(f"{sym} {ctx[key]}")
-        extra = f" (allowed: {' and '.join(rng)})" if rng else ""
+        rng = _field_range(tuple(parts)) if err["type"] in (
+            "greater_than", "greater_than_equal", "less_than", "less_than_equal") else ""
+        extra = f" (allowed range {rng})" if rng else ""
         if err["type"] == "extra_forbidden":
             msg = "unknown key; check the spelling against docs/scenario.md"
+        msg = msg.removeprefix("Value error, ")
         got = err.get("input")
         gots = "" if isinstance(got, (dict, list)) or got is None else f", got {got!r}"
-        lines.append(f"  {loc or '<root>'}: {msg}{extra}{gots}")
+        if loc and re.match(r"^[a-z_][a-z_0-9.]*[ :]", msg):
+            # a cross-field check names its own key: attach it to the location
+            line = f"  {loc}.{msg}{extra}{gots}"
+        else:
+            line = f"  {loc + ': ' if loc else ''}{msg}{extra}{gots}"
+        if line not in seen:
+            seen.add(line)
+            lines.append(line)
     return "\n".join(lines)
 
 
@@ -462,7 +562,7 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, (int, float)):
         return repr(float(v)) if isinstance(v, float) else str(v)
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return json.dumps(v, ensure_ascii=False)
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):

@@ -120,7 +120,8 @@ def build(sc: Scenario) -> Built:
             actions.append(dict(kind="push", t0=a.t0, t1=a.t1, normal=nl / np.linalg.norm(nl), profile=a.profile))
     op = operator_params(kh=sc.operator.kh, bh=sc.operator.bh, actions=actions, x0=x0,
                          gain=sc.operator.gain, vmax=sc.operator.vmax,
-                         approach_speed=sc.operator.approach_speed, touch_force=sc.operator.touch_force)
+                         approach_speed=sc.operator.approach_speed, touch_force=sc.operator.touch_force,
+                         response_time=sc.operator.response_time)
     e = sc.estimator
     est = wrls(forgetting=e.forgetting, p0=e.p0, position_scale=e.position_scale, velocity_scale=e.velocity_scale,
                force_threshold=e.force_threshold, p_max=e.p_max, gate_min_updates=e.gate_min_updates,
@@ -130,7 +131,8 @@ def build(sc: Scenario) -> Built:
     bw = butterworth(sc.filter.order, sc.filter.cutoff_hz, dt, method=sc.filter.method)
     lim = limiter(sc.limiter.x_max, sc.limiter.v_max)
     sel = selection_params(enter_force=sc.selection.enter_force, leave_force=sc.selection.leave_force,
-                           learn_rate=sc.selection.learn_rate, exit_margin=sc.selection.exit_margin)
+                           learn_rate=sc.selection.learn_rate, exit_margin=sc.selection.exit_margin,
+                           transfer_speed=sc.selection.transfer_speed)
     nl_p, nl_s = _nn(sc.leader.compensator, l_nom, "leader", dt, 2 * sc.seed + 1)
     nf_p, nf_s = _nn(sc.follower.compensator, f_nom, "follower", dt, 2 * sc.seed + 2)
     lq, lc, ll = l_nom.limits
@@ -186,6 +188,7 @@ def run_built(b: Built, *, progress=None, chunk: int = 20_000) -> Trace:
     pos = 0
     done = 0
     wall = 0.0
+    advance(b.params, b.state, rec, 0, every, 0)  # compile or load from cache, untimed
     while done < b.n_ticks:
         n = min(chunk, b.n_ticks - done)
         t0 = time.perf_counter()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Trace", "load_trace", "atomic_open", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["Trace", "load_trace", "atomic_open", "atomic_write_bytes", "atomic_write_text", "json_dumps"]
 
 _FORMAT = "teleadapt-trace/1"
 
@@ -51,6 +52,23 @@ def atomic_write_bytes(path, data: bytes) -> Path:
 
 def atomic_write_text(path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _json_safe(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, np.generic):
+        return _json_safe(x.item())
+    return x
+
+
+def json_dumps(data, indent: int = 2) -> str:
+    """Strict JSON (NaN and infinities written as ``null``), for files other tools read."""
+    return json.dumps(_json_safe(data), indent=indent, allow_nan=False)
 
 
 @dataclass

@@ -52,7 +52,8 @@ S_START = 2  # 3 entries: intent at the start of the current action
 S_XH = 5  # 3 entries: current intent
 S_FSTAR = 8  # current target force of a push, N (NaN outside pushes)
 S_TOUCHED = 9  # 1 once the hand has felt touch_force in the current push
-S_SIZE = 10
+S_RATE = 10  # current push depth rate, m/s (the hand's speed does not jump)
+S_SIZE = 11
 
 
 class OperatorParams(NamedTuple):
@@ -73,6 +74,7 @@ class OperatorParams(NamedTuple):
     vmax: float  # m/s
     approach_speed: float  # m/s, depth rate limit until contact is felt
     touch_force: float  # N
+    response_time: float  # s, lag of the hand's push speed
     x0: np.ndarray  # (3,) initial intent
 
 
@@ -86,6 +88,7 @@ def operator_params(
     vmax: float = 0.1,
     approach_speed: float = 0.01,
     touch_force: float = 0.15,
+    response_time: float = 0.05,
 ) -> OperatorParams:
     """Build and check the operator's parameters.
 
@@ -108,6 +111,8 @@ def operator_params(
         Rate limit of the push depth until the hand first feels ``touch_force``, m/s.
     touch_force : float
         Force along the normal at which the operator knows contact is made, N.
+    response_time : float
+        Time constant with which the hand's push speed follows the commanded rate, s (> 0).
     """
     kh = np.broadcast_to(np.asarray(kh, float), (3,)).copy()
     bh = np.broadcast_to(np.asarray(bh, float), (3,)).copy()
@@ -118,6 +123,8 @@ def operator_params(
                          f"vmax={vmax}, approach_speed={approach_speed}")
     if not touch_force >= 0:
         raise ValueError(f"operator: touch_force must be >= 0 N, got {touch_force}")
+    if not response_time > 0:
+        raise ValueError(f"operator: response_time must be > 0 s, got {response_time}")
     A = len(actions)
     kind = np.zeros(A, np.int64)
     t0 = np.zeros(A)
@@ -172,6 +179,7 @@ def operator_params(
         vmax=float(vmax),
         approach_speed=float(approach_speed),
         touch_force=float(touch_force),
+        response_time=float(response_time),
         x0=np.asarray(x0, float).copy(),
     )
 
@@ -239,6 +247,7 @@ def operator_intent_step(p, s, t, dt, Fh):
             s[S_START + i] = s[S_XH + i]
         s[S_DEPTH] = 0.0
         s[S_TOUCHED] = 0.0
+        s[S_RATE] = 0.0
         nxt = cur + 1
     if cur < 0 or t > p.t1[cur]:
         s[S_FSTAR] = np.nan
@@ -262,7 +271,9 @@ def operator_intent_step(p, s, t, dt, Fh):
             rate = lim
         elif rate < -p.vmax:
             rate = -p.vmax
-        s[S_DEPTH] += rate * dt
+        a = dt / p.response_time
+        s[S_RATE] += (rate - s[S_RATE]) * (a if a < 1.0 else 1.0)
+        s[S_DEPTH] += s[S_RATE] * dt
         for i in range(3):
             s[S_XH + i] = s[S_START + i] + s[S_DEPTH] * p.normal[cur, i]
         s[S_FSTAR] = fstar

@@ -5,7 +5,9 @@ mapped leader) or *constrained* (it tracks the admittance trajectory). The paper
 on the interaction; a program needs a rule that does not chatter and does not jump:
 
 * ``FREE -> LEARN`` when the measured force along the object's inward normal exceeds
-  ``enter_force``. The estimator is reset at the contact point (regressor origin) and
+  ``enter_force`` and the operator is going there: the mapped leader is not more than
+  ``exit_margin`` behind the follower along the normal (a follower that presses only by its
+  own error while the operator pulls away is not a new contact). The estimator is reset at the contact point (regressor origin) and
   starts learning. No estimate is handed on yet: the
   follower's penetration integrates the force error ``learn_rate (max(F_h, enter_force) -
   F_e)`` (the mapped leader is deeper than the follower, so following it would overshoot;
@@ -21,6 +23,9 @@ on the interaction; a program needs a rule that does not chatter and does not ju
   compensate) is released once the mapped leader is ``exit_margin`` outside the object.
   Without the force condition such a follower would leave and re-enter the contact every
   tick, each time deeper (measured on the perturbed case without compensators).
+* Whenever an axis becomes free (and at the start, the robots being apart) the reference
+  does not jump to the mapped leader: the offset decays along a minimum-jerk profile whose
+  peak speed is ``transfer_speed`` (at least 0.2 s).
 
 The state is one float per object: 0 free, 1 learning, 2 admittance.
 """
@@ -49,10 +54,12 @@ class SelectionParams(NamedTuple):
     leave_force: float  # N, operator force along the normal below which a contact may end
     learn_rate: float  # m/(N s), penetration rate per newton of force error while learning
     exit_margin: float  # m, mapped leader outside the object that ends a contact regardless
+    transfer_speed: float  # m/s, peak speed of the bumpless transfer to the mapped leader
 
 
 def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
-                     learn_rate: float = 0.01, exit_margin: float = 0.005) -> SelectionParams:
+                     learn_rate: float = 0.01, exit_margin: float = 0.005,
+                     transfer_speed: float = 0.5) -> SelectionParams:
     """Hysteresis thresholds of the selection matrix (N) and the learning-phase rate."""
     if not enter_force > 0:
         raise ValueError(f"selection.enter_force: must be > 0 N, got {enter_force}")
@@ -62,11 +69,14 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
         raise ValueError(f"selection.learn_rate: must be >= 0 m/(N s), got {learn_rate}")
     if not exit_margin >= 0:
         raise ValueError(f"selection.exit_margin: must be >= 0 m, got {exit_margin}")
-    return SelectionParams(float(enter_force), float(leave_force), float(learn_rate), float(exit_margin))
+    if not transfer_speed > 0:
+        raise ValueError(f"selection.transfer_speed: must be > 0 m/s, got {transfer_speed}")
+    return SelectionParams(float(enter_force), float(leave_force), float(learn_rate), float(exit_margin),
+                           float(transfer_speed))
 
 
 @njit(cache=True)
-def selection_update(p, state, f_meas_n, fh_n, leader_pen, gate):
+def selection_update(p, state, f_meas_n, fh_n, leader_pen, leader_lead, gate):
     """Next selection state of one object and the event that led there.
 
     Parameters
@@ -79,6 +89,8 @@ def selection_update(p, state, f_meas_n, fh_n, leader_pen, gate):
         Operator force along the inward normal (forwarded to the follower), N.
     leader_pen : float
         Penetration of the mapped leader beyond the current surface estimate, m.
+    leader_lead : float
+        How far the mapped leader is ahead of the follower along the inward normal, m.
     gate : bool
         Whether the estimator's confidence gate is open.
 
@@ -88,7 +100,7 @@ def selection_update(p, state, f_meas_n, fh_n, leader_pen, gate):
         New state and event code.
     """
     if state == FREE:
-        if f_meas_n > p.enter_force:
+        if f_meas_n > p.enter_force and leader_lead >= -p.exit_margin:
             return LEARN, EV_ENTER
         return FREE, EV_NONE
     if fh_n < p.leave_force and leader_pen < 0.0 and (f_meas_n < p.enter_force or leader_pen < -p.exit_margin):
