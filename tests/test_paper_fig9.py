@@ -33,7 +33,7 @@ def test_A_close_to_ideal(m):
     for key in ("position_error_free_rms_m", "position_error_max_m"):
         assert _close(a[key], ideal[key], 2.0, 1e-3), (key, a[key], ideal[key])
     assert _close(a["force_error_steady_abs_N"], ideal["force_error_steady_abs_N"], 2.0, 0.1)
-    # measured: free RMS 0.23 mm (ideal 0.06), max 1.4 mm (0.6), force 0.025 N (0.024)
+    # measured: free RMS 0.22 mm (ideal 0.15), max 0.57 mm (0.43), force 0.026 N (0.025)
 
 
 def test_B_no_follower_compensator_leaves_permanent_force_error(m):
@@ -51,9 +51,9 @@ def test_C_no_leader_compensator_shifts_the_trajectories_apart(m):
     assert c["leader_follower_shift_contact_m"] > 100 * c["leader_follower_shift_free_m"]
 
 
-@pytest.mark.xfail(strict=True, reason="measured 2.9x (96 mm against 33 mm), not the issue's 3x; "
+@pytest.mark.xfail(strict=True, reason="measured 2.6x (84 mm against 33 mm), not the issue's 3x; "
                    "see docs/compensator.md: with the paper's time integral the leader NN removes "
-                   "only 2/3 of the shift")
+                   "only about 60 % of the soft leader's shift")
 def test_C_shift_at_least_three_times_A(m):
     a, c = m["paper-perturbed-both"], m["paper-perturbed-follower"]
     ratio = max(c["leader_follower_shift_contact_m"] / a["leader_follower_shift_contact_m"],
@@ -65,7 +65,7 @@ def test_none_is_worst_on_force_and_among_the_worst_on_position(m):
     pert = {k: m[k] for k in CASES[1:]}
     worst_force = max(v["force_error_steady_abs_N"] for v in pert.values())
     assert m["paper-perturbed-none"]["force_error_steady_abs_N"] >= 0.99 * worst_force
-    # position: B (follower uncompensated too) is within 5 % of none (measured 9.5 vs 9.1 mm)
+    # position: B (follower uncompensated too) ties with none (measured 9.3 vs 9.2 mm)
     worst_pos = max(v["position_error_free_rms_m"] for v in pert.values())
     assert m["paper-perturbed-none"]["position_error_free_rms_m"] >= 0.9 * worst_pos
 
