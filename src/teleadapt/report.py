@@ -646,6 +646,16 @@ def _claims_html(claims: Sequence[Claim]) -> str:
             f"<p>{n_hold} of {len(claims)} claims hold.</p>")
 
 
+def _ws_value(v) -> str:
+    if isinstance(v, bool) or isinstance(v, str):
+        return str(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return _g(v)
+    return json.dumps(v)
+
+
 def _img(png: bytes, alt: str) -> str:
     return f"<img alt='{_e(alt)}' src='data:image/png;base64,{base64.b64encode(png).decode('ascii')}'>"
 
@@ -689,8 +699,7 @@ def report_html(*, title: str, summary: Sequence[tuple[str, str]], claims: Seque
     parts.append("<p class='muted'>Errors count after the first second (the robots start apart). "
                  "metrics.csv holds the same numbers in SI units; docs/metrics.md defines each.</p>")
     if workspace:
-        wrows = [(k, _g(float(v)) if isinstance(v, (int, float)) and not isinstance(v, bool) else json.dumps(v))
-                 for k, v in workspace.items() if not isinstance(v, dict)]
+        wrows = [(k, _ws_value(v)) for k, v in workspace.items() if not isinstance(v, (dict, list))]
         parts.append("<h3>Workspace analysis (sec. 3)</h3>")
         parts.append(_table_html(["quantity", "value"], wrows))
     parts.append("<h2 id='figures'>Figures</h2>")

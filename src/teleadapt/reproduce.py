@@ -886,7 +886,12 @@ def _print_claims(console, result: Result) -> None:
 
 def register(app, console) -> None:
     """Add ``teleadapt reproduce`` to the CLI (called by :mod:`teleadapt.cli`)."""
-    @app.command(name="reproduce")
+
+    @app.command(name="reproduce", help=(
+        "Reproduce the paper: the workspace analysis (fig. 4), the ideal case for objects 1-3 (fig. 8) and the "
+        "perturbed cases (fig. 9); writes figures, metrics, the claims table and report.html into --out.\n\n"
+        "Exit status 0 when everything ran (whether or not each claim holds), 1 when a run failed, 2 when --out "
+        "exists and is not an earlier output of this command (without --force)."))
     def reproduce_cmd(
         out: Annotated[Path, typer.Option("--out", "-o", file_okay=False,
                                           help="Output folder; replaced whole when the run ends.")] = DEFAULT_OUT,
@@ -904,15 +909,16 @@ def register(app, console) -> None:
         json_: Annotated[bool, typer.Option("--json", help="Print a JSON summary (files, metrics, claims) "
                                                            "and nothing else.")] = False,
     ) -> None:
-        """Reproduce the paper: workspace analysis, fig. 8 (objects 1-3) and fig. 9; writes figures, metrics,
-        claims and report.html.
-
-        Exit status 0 when everything ran (whether or not each claim holds), 1 when a run failed,
-        2 when --out exists and is not an earlier output (without --force).
-        """
+        """Reproduce the paper (the command's help is above)."""
         show = not (quiet or json_)
         display = _Display(console) if show else None
-        cmd = "teleadapt reproduce" + ("" if len(sys.argv) <= 2 else " " + " ".join(sys.argv[2:]))
+        cmd = " ".join(["teleadapt reproduce"]
+                       + ([f"--out {out}"] if Path(out) != DEFAULT_OUT else [])
+                       + (["--force"] if force else []) + ([f"--jobs {jobs}"] if jobs else [])
+                       + ([f"--duration {duration:g}"] if duration is not None else [])
+                       + ([f"--points {points}"] if points != WORKSPACE_POINTS else [])
+                       + (["--redraw"] if redraw else []) + (["--quiet"] if quiet else [])
+                       + (["--json"] if json_ else []))
         try:
             result = reproduce(out, force=force, jobs=jobs, duration=duration, points=points, redraw=redraw,
                                on_event=display, command=cmd)
@@ -926,7 +932,7 @@ def register(app, console) -> None:
                 display.close()
             typer.echo(f"error: {e}", err=True)
             raise typer.Exit(1) from None
-        finally:
+        finally:  # the display's thread stops on every path
             if display:
                 display.close()
         if json_:

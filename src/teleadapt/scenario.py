@@ -338,6 +338,8 @@ class Scenario(_M):
         return self.model_dump(mode="json")
 
     def to_toml(self) -> str:
+        """The fully resolved scenario as TOML; loading it gives an equal scenario (``extends`` is
+        kept as provenance: every key is given, so the preset it names contributes nothing)."""
         return _to_toml(self.to_dict())
 
     def override(self, changes: dict) -> "Scenario":
