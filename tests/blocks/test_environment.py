@@ -11,6 +11,7 @@ from teleadapt.blocks.environment import (
     paper_environment,
     paper_objects,
 )
+from _alloc import allocations  # tests/blocks/_alloc.py (pytest puts this folder on sys.path)
 
 
 def force(p, x, xd):
@@ -156,20 +157,6 @@ def test_validation_names_the_index():
         environment([good, {"axis": 1, "normal": 1, "rest": 0.0, "stiffness": float("inf")}])
 
 
-def allocations(fn):
-    """NRT heap allocations made while ``fn()`` runs (numba's memory-system counters)."""
-    nrt = pytest.importorskip("numba.core.runtime._nrt_python")
-    if not hasattr(nrt, "memsys_enable_stats"):
-        pytest.skip("this numba has no NRT allocation counters")
-    was_on = nrt.memsys_stats_enabled()
-    nrt.memsys_enable_stats()
-    try:
-        before = nrt.memsys_get_stats_alloc()
-        fn()
-        return nrt.memsys_get_stats_alloc() - before
-    finally:
-        if not was_on:
-            nrt.memsys_disable_stats()
 
 
 @njit

@@ -19,6 +19,7 @@ from teleadapt.blocks.estimator import (
     estimator_theta,
     wrls,
 )
+from _alloc import allocations  # tests/blocks/_alloc.py (pytest puts this folder on sys.path)
 
 DT = 1e-3
 # (K N/m, B N s/m, x_e m, inward normal): eq. 49-51
@@ -521,20 +522,6 @@ def test_invalid_samples_are_ignored():
     np.testing.assert_array_equal(st[:, :E.FROZEN], before[:, :E.FROZEN])
 
 
-def allocations(fn):
-    """NRT heap allocations made while ``fn()`` runs (numba's memory-system counters)."""
-    nrt = pytest.importorskip("numba.core.runtime._nrt_python")
-    if not hasattr(nrt, "memsys_enable_stats"):
-        pytest.skip("this numba has no NRT allocation counters")
-    was_on = nrt.memsys_stats_enabled()
-    nrt.memsys_enable_stats()
-    try:
-        before = nrt.memsys_get_stats_alloc()
-        fn()
-        return nrt.memsys_get_stats_alloc() - before
-    finally:
-        if not was_on:
-            nrt.memsys_disable_stats()
 
 
 @njit
