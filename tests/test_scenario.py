@@ -5,7 +5,6 @@ Nothing here runs the loop: validation must happen before it (the CLI side of th
 errors is in ``test_cli_run.py``).
 """
 
-import re
 import tomllib
 
 import pytest

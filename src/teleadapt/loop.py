@@ -52,7 +52,7 @@ from teleadapt.blocks.estimator import (
 )
 from teleadapt.blocks.filters import butterworth_reset, butterworth_step, limiter_step
 from teleadapt.blocks.operator import S_FSTAR, S_XH, operator_force, operator_intent_step
-from teleadapt.blocks.selection import ADMIT, EV_ENTER, EV_EXIT, EV_TRUST, FREE, LEARN, selection_update
+from teleadapt.blocks.selection import ADMIT, EV_ENTER, EV_EXIT, EV_TRUST, LEARN, selection_update
 from teleadapt.robots import dh
 from teleadapt.robots.ik import ik_solve
 from teleadapt.workspace import (

@@ -735,7 +735,7 @@ def _run(out: Path, staging: Path, *, jobs, duration, points, seed, redraw, case
     short = {c.key: _SHORT.get(c.role, c.label) for c in cases}  # the fig. 9 subsets by letter
     claims = evaluate_claims(metrics, workspace, _roles(cases), short)
     rows = [(c.key, c.preset, metrics[c.key]) for c in cases]
-    from teleadapt.report import claims_markdown, metrics_csv, metrics_markdown, report_html
+    from teleadapt.report import claims_markdown, metrics_csv, metrics_markdown
 
     (staging / "metrics.csv").write_text(metrics_csv(rows))
     (staging / "metrics.md").write_text("# Metrics, one row per case\n\n" + metrics_markdown(rows, labels))

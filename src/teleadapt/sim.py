@@ -22,7 +22,7 @@ from teleadapt.blocks.operator import operator_params, operator_state
 from teleadapt.blocks.selection import selection_params
 from teleadapt.loop import CHANNELS, N_REC, LoopParams, LoopState, advance, channel_index, make_state
 from teleadapt.robots import DHArm, omni, puma560
-from teleadapt.scenario import Move, Push, Scenario
+from teleadapt.scenario import Move, Scenario
 from teleadapt.trace import Trace
 from teleadapt.workspace import Mapping
 

@@ -15,7 +15,6 @@ follower diverged to NaN in 0.27 s); see docs/deviations.md.
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
 __all__ = ["pid_acceleration", "training_signal", "id_torque", "solve3_damped", "limit_stops"]

@@ -32,7 +32,6 @@ from numba import njit
 __all__ = [
     "Chain",
     "Work",
-    "DHArm",
     "make_work",
     "link_transform",
     "fkine_frames",
