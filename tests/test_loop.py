@@ -331,16 +331,14 @@ def test_noise_keeps_the_stiffness_estimate(noisy, name):
 
 NOISY_DAMPING = [
     pytest.param("paper-ideal-object1", marks=pytest.mark.xfail(strict=True, reason=(
-        "damping_converge_s = 3.98 s (seed 0; seeds 0-4: 3.98, 0.64, 3.92, never, 0.95 s): with lambda = 0.9 "
-        "(about 10 samples of memory) 0.05 N of noise moves B^ out of +-20 % for a few ms at a time, down to "
-        "7.4 N s/m on the force ramp (6.32 s) and up to 12.2 N s/m during the release (9.42 s), and such "
-        "estimates are handed on (B_used up to 2.6 N s/m off); the median is nearly unbiased (10.6, "
-        "mean of 5 seeds 10.07 N s/m), K^ stays within 5 %"))),
+        "damping_converge_s = 2.79 s (seed 0; seeds 0-4: 2.79, 0.44, 3.88, 0.45, 0.43 s; docs/metrics.md): "
+        "with lambda = 0.9 (about 10 samples of memory) 0.05 N of noise moves B^ out of +-20 % for a few ms "
+        "at a time on the force ramps and the release, where the penetration speed is a few mm/s; the median "
+        "is nearly unbiased (mean of 5 seeds 10.09 N s/m) and K^ stays within 2 %"))),
     pytest.param("paper-ideal-object2", marks=pytest.mark.xfail(strict=True, reason=(
-        "damping_converge_s = NaN (seed 0; seeds 0-4: never, 1.24 s, never, never, 0.0 s): B^ of the pure "
-        "spring rises above 0.5 N s/m (up to 0.85) in the last 0.23 s of the contact, while the force falls; "
-        "B_used handed to the admittance model reaches 1.67 N s/m, above 0.5 N s/m for 16 % of the admittance "
-        "time; the median over contact is 0.06 N s/m"))),
+        "damping_converge_s = 3.63 s (seed 0; seeds 0-4: 3.63, 3.19, 3.69 s, never, never; docs/metrics.md): "
+        "B^ of the pure spring rises above the 0.5 N s/m band for a few ms at a time while the force changes; "
+        "the median over contact is 0.055 N s/m (mean of 5 seeds)"))),
     pytest.param("paper-ideal-object3"),
 ]
 
