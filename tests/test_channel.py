@@ -105,10 +105,24 @@ def test_live_cli_accepts_the_channel_keys(tmp_path):
     assert r.exit_code == 2 and "channel.forward.loss" in r.output and not (tmp_path / "bad").exists()
 
 
-def test_the_layer_keeps_a_delay_destabilised_loop_bounded(obj1):
-    """100 ms each way with a stiff leader (K_p = 10 000): unbounded without the layer, bounded
-    with it; the layer's dissipation is the damping it recorded, and its ledger stays >= 0."""
+def test_the_robust_rule_bounds_the_force_of_a_delay_destabilised_loop_and_the_layer_stabilises_it(obj1):
+    """The same loop with the default (robust) contact rule: its force safety layer keeps the
+    unstable loop's force to some 130 N (against 25 kN with the paper rule, below), the loop still
+    generates energy; with the passivity layer on it is bounded."""
     sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0})
+    off = compute_metrics(simulate(sc))
+    on = compute_metrics(simulate(sc.override({"channel.passivity": "tdpa"})))
+    assert 50 < off["F_e_max_N"] < 1000 and off["energy_min_J"] < -100  # the operator pushes 2 N at most
+    assert on["finite"] and on["F_e_max_N"] < 50 and on["F_h_max_N"] < 100
+    assert on["energy_min_J"] >= -1e-9 and on["dissipated_J"] > 0
+
+
+def test_the_layer_keeps_a_delay_destabilised_loop_bounded(obj1):
+    """100 ms each way with a stiff leader (K_p = 10 000), the paper's contact rule (no force
+    safety layer): unbounded without the layer, bounded with it; the layer's dissipation is the
+    damping it recorded, and its ledger stays >= 0."""
+    sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0,
+                        "contact_rule": "paper"})
     off = compute_metrics(simulate(sc))
     tr = simulate(sc.override({"channel.passivity": "tdpa"}))
     on = compute_metrics(tr)

@@ -1,7 +1,9 @@
 """Golden traces: every preset reproduces the recorded signals of the loop they were saved from.
 
-The files in ``tests/golden`` were written by ``tests/golden/make_golden.py`` from the loop
-before it was split into stages (issue 9). Every signal must agree to 1e-9 relative (the
+The files in ``tests/golden`` were written by ``tests/golden/make_golden.py`` when the robust
+contact rule became the presets' default (issue 12); those in ``tests/golden/paper-rule`` from the
+loop before it was split into stages (issue 9), and are now checked with ``contact_rule =
+"paper"``, which gives that loop's rule back. Every signal must agree to 1e-9 relative (the
 arithmetic is the same, so in practice exactly), on a subsample of rows and on full-rate
 column statistics that catch a one-tick difference anywhere in the run. A deliberate change
 of results regenerates them and is written in docs/deviations.md.
@@ -34,12 +36,14 @@ def _close(a, b, atol):
     return same_nan and same_inf and bool(np.all(ok))
 
 
+@pytest.mark.parametrize("rule", sorted(make_golden.SETS))
 @pytest.mark.parametrize("name", sorted(list_presets()))
-def test_preset_matches_golden_trace(name):
-    path = HERE / f"{name}.npz"
-    assert path.is_file(), f"no golden trace for preset {name}: run tests/golden/make_golden.py"
+def test_preset_matches_golden_trace(name, rule):
+    folder, override = make_golden.SETS[rule]
+    path = folder / f"{name}.npz"
+    assert path.is_file(), f"no golden trace for preset {name}: run tests/golden/make_golden.py {rule}"
     gold = np.load(path)
-    tr = simulate(load_scenario(name))
+    tr = simulate(load_scenario(name).override(override))
     assert tr.meta["ticks"] == int(gold["meta/ticks"])
     now = make_golden.summarize(tr)
     names = {k.split("/", 1)[1] for k in gold.files if k.startswith("rows/")}

@@ -254,8 +254,16 @@ def test_environment_force_is_eq4(ideal, name):
     ob = IDEAL[name]
     assert np.all(ob["normal"] * tr["F_e"][:, ob["axis"]] >= 0.0)  # never pulls
     assert np.count_nonzero(F[:, ob["axis"]]) > 1000
-    # with the sensor noise off the measured force is the force
-    np.testing.assert_array_equal(tr["F_em"], tr["F_e"])
+    # with the sensor noise off the measured force is the force: exactly, up to the first
+    # contact; after it the tracked tare (sensor.tare = "track") follows the last millinewtons of
+    # a release on an axis that is already free (measured: at most 1.7 mN on the presets)
+    first = int(np.argmax(np.any(tr["F_e"] != 0.0, axis=1)))
+    assert first > 0
+    np.testing.assert_array_equal(tr["F_em"][:first], tr["F_e"][:first])
+    assert np.max(np.abs(tr["F_em"] - tr["F_e"])) < 2.5e-3
+    # and exactly with the tare off (the paper rule)
+    tr0 = simulate(load_scenario(name).override({"contact_rule": "paper"}))
+    np.testing.assert_array_equal(tr0["F_em"], tr0["F_e"])
 
 
 @by_name
@@ -336,17 +344,10 @@ def test_noise_keeps_the_stiffness_estimate(noisy, name):
         assert m["position_error_max_m"] < 0.01, where
 
 
-NOISY_DAMPING = [
-    pytest.param("paper-ideal-object1", marks=pytest.mark.xfail(strict=True, reason=(
-        "damping_converge_s over seeds 0-4 = 3.68, 1.25, 0.29, 1.05, 1.06 s (docs/metrics.md): with lambda = 0.9 "
-        "(about 10 samples of memory) 0.05 N of noise moves B^ out of +-20 % for a few ms at a time on the force "
-        "ramps and the release, where the penetration speed is a few mm/s; the median is nearly unbiased and K^ "
-        "stays within 2 %"))),
-    pytest.param("paper-ideal-object2", marks=pytest.mark.xfail(strict=True, reason=(
-        "damping_converge_s over seeds 0-4 = 0, 3.91 s, never, 3.56, 3.11 s (docs/metrics.md): B^ of the pure "
-        "spring rises above the 0.5 N s/m band for a few ms at a time while the force changes"))),
-    pytest.param("paper-ideal-object3"),
-]
+#: with the paper's contact rule two of these failed (damping_converge_s over seeds 0-4: object
+#: 1 3.68, 1.25, 0.29, 1.05, 1.06 s; object 2 0, 3.91 s, never, 3.56, 3.11 s; strict xfails until
+#: 2026-12-16); the robust rule's gate (force range, residual floor) waits for a determined B^
+NOISY_DAMPING = ["paper-ideal-object1", "paper-ideal-object2", "paper-ideal-object3"]
 
 
 @pytest.mark.parametrize("name", NOISY_DAMPING)

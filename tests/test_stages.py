@@ -69,7 +69,7 @@ def test_noise_reproduces_across_processes():
 
 
 def test_noise_statistics_on_the_recorded_sensor():
-    tr = simulate(_noisy())
+    tr = simulate(_noisy().override({"sensor.tare": "none"}))  # the tracked tare would follow the noise's mean
     noise = tr["F_em"] - tr["F_e"]
     assert abs(noise.std() - 0.1) < 0.005 and np.all(np.abs(noise.mean(0)) < 0.01)
     c = np.corrcoef(noise.T)

@@ -140,15 +140,16 @@ def compute_metrics(trace: Trace) -> dict:
                 out["handed_K_max_rel_error"] = float(np.max(np.abs(Ku[ok] - obj["stiffness"])) / obj["stiffness"])
         pen = n * (trace["X_f"][:, a] - obj["rest"])
         out["penetration_max_m"] = float(max(pen.max(), 0.0))
-        # convergence: from the operator's force first exceeding 0.5 N in the first contact
-        cph = phases(contact_mask(trace, a))
-        if cph:
-            i0, i1 = cph[0]
+        # convergence: from the operator's force first exceeding 0.5 N, in the first contact the
+        # operator pushes in (a touch the operator never pushes on, e.g. a sagging follower let
+        # go before the operator arrives, starts no clock; every contact is in "contacts")
+        for i0, i1 in phases(contact_mask(trace, a)):
             k05 = _first(fh[i0:i1] > 0.5)
             if k05 is not None:
                 s = i0 + k05
                 out["stiffness_converge_s"] = _settle_time(t, trace["K_hat"][:, a], obj["stiffness"], 0.05, 0.0, s, i1)
                 out["damping_converge_s"] = _settle_time(t, trace["B_hat"][:, a], obj["damping"], 0.20, 0.5, s, i1)
+                break
     out.update(channel_metrics(trace, after & free, contact))
     finite = all(np.all(np.isfinite(v[~np.isnan(v)])) for v in trace.signals.values())
     state_ok = all(np.all(np.isfinite(trace[k])) for k in ("q_l", "qd_l", "q_f", "qd_f"))

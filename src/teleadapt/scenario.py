@@ -263,14 +263,14 @@ class Sensor(_M):
     bias: Union[float, Vec3] = Field(0.0, description="constant offset of the raw reading, N (one number or x, y, z); "
                                      "wrist sensors: up to about 1 N")
     drift: Union[float, Vec3] = Field(0.0, description="rate at which the offset grows, N/s (one number or x, y, z)")
-    tare: Literal["none", "start", "track"] = Field("none", description="taring: none; start (mean raw reading over "
+    tare: Literal["none", "start", "track"] = Field("track", description="taring (paper rule: none): none; start (mean raw reading over "
                                                     "tare_time at the start, in free space); track (start, then follow "
                                                     "the offset on free axes where the follower does not move into its "
                                                     "object, docs/robustness.md)")
     tare_time: float = Field(0.2, gt=0.0, le=100.0, description="averaging time of the start tare, s")
     tare_tau: float = Field(2.0, gt=0.0, le=1e4, description="time constant of the tracked tare, s")
     tare_band: float = Field(0.3, gt=0.0, le=100.0, description="the tracked tare follows only while the tared reading is within this of zero, N")
-    tare_still_speed: float = Field(1.0e-3, ge=0.0, le=10.0, description="the tracked tare pauses while the follower moves into its object faster than this, m/s")
+    tare_still_speed: float = Field(2.0e-4, ge=0.0, le=10.0, description="the tracked tare pauses while the follower moves into its object faster than this, m/s (paper rule: 1e-3)")
 
 
 class Estimator(_M):
@@ -281,18 +281,20 @@ class Estimator(_M):
     position_scale: float = Field(0.01, gt=0.0, le=10.0, description="regressor scale of the penetration, m")
     velocity_scale: float = Field(0.1, gt=0.0, le=100.0, description="regressor scale of the velocity, m/s")
     force_threshold: float = Field(0.2, ge=0.0, le=100.0, description="freeze below this |force|, N")
-    p_max: float = Field(10.0, gt=0.0, description="covariance trace bound")
+    p_max: float = Field(1.0, gt=0.0, description="covariance trace bound (paper rule: 10)")
     gate_min_updates: int = Field(50, ge=1, description="updates since the contact onset before the gate may open")
     gate_min_range: float = Field(3.0e-4, ge=0.0, le=1.0, description="penetration range needed before the gate opens, m")
     gate_k_min: float = Field(10.0, ge=0.0, description="smallest K^ the gate accepts, N/m")
-    gate_max_residual: float = Field(0.02, gt=0.0, description="averaged normalised residual below which the gate may open")
-    gate_close_residual: float = Field(0.1, gt=0.0, description="averaged normalised residual above which an open gate closes")
+    gate_max_residual: float = Field(0.12, gt=0.0, description="averaged normalised residual below which the gate may open (paper rule: 0.02)")
+    gate_close_residual: float = Field(0.4, gt=0.0, description="averaged normalised residual above which an open gate closes (paper rule: 0.1)")
     gate_max_k_std: float = Field(0.01, gt=0.0, description="largest relative standard error of K^ with which the gate may open")
-    gate_min_force_range: float = Field(0.0, ge=0.0, le=1e4, description="force range since the contact onset (above 6 residual RMS) that satisfies the excitation criterion instead of gate_min_range, N (0: off); reachable on any stiffness")
+    gate_relaxed_k_std: float = Field(0.05, ge=0.0, le=10.0, description="the same limit once gate_relax_after has passed since the contact onset without the gate opening (0: off, the paper rule): a coarser estimate where the noise never allows a precise one")
+    gate_relax_after: float = Field(0.5, ge=0.0, le=1e4, description="time of estimator updates since the contact onset after which gate_relaxed_k_std applies, s")
+    gate_min_force_range: float = Field(0.3, ge=0.0, le=1e4, description="force range since the contact onset (above 6 residual RMS) that satisfies the excitation criterion instead of gate_min_range, N (0: off, the paper rule); reachable on any stiffness")
     k_prior: NonNeg = Field(0.0, le=1e7, description="stiffness a reset starts from, N/m (paper: theta(0) = 0)")
     b_prior: NonNeg = Field(0.0, le=1e6, description="damping a reset starts from, N s/m (paper: theta(0) = 0)")
     residual_window: float = Field(20.0, ge=1.0, le=1e6, description="length of the exponential residual averages, samples")
-    residual_force_floor: float = Field(1.0, gt=0.0, le=1e3, description="smallest force the residual is normalised by, N")
+    residual_force_floor: float = Field(3.0, gt=0.0, le=1e3, description="smallest force the residual is normalised by, N (paper rule: 1)")
     auto_reset_after: int = Field(0, ge=0, le=10**9, description="consecutive frozen samples after which the estimator resets "
                                   "itself; 0: never (the selection matrix resets it at every contact onset)")
 
@@ -328,25 +330,25 @@ class Selection(_M):
     exit_margin: float = Field(0.005, ge=0.0, le=1.0, description="mapped leader this far outside the object ends a contact even if the follower still presses, m")
     transfer_speed: float = Field(0.5, gt=0.0, le=10.0, description="peak speed of the bumpless transfer to the mapped leader at the start and after a contact, m/s")
     transfer_min_time: float = Field(0.2, gt=0.0, le=100.0, description="shortest bumpless transfer, s")
-    debounce: int = Field(1, ge=1, le=10_000, description="consecutive ticks a contact entry or exit condition must hold (1: the paper-preset rule, one sample)")
-    noise_k: float = Field(0.0, ge=0.0, le=100.0, description="entry threshold in standard deviations of the averaged force's noise, estimated online while free (0: enter_force alone)")
-    noise_window: float = Field(1.0, ge=1.0, le=1e4, description="samples of the exponential force average that entry and exit decide on (1: the raw reading)")
-    press_entry: bool = Field(False, description="register a contact whenever the follower presses, wherever the mapped leader is (off: only when the mapped leader is not more than exit_margin behind)")
-    release_pull: bool = Field(False, description="when the operator no longer pushes and the mapped leader is outside, aim at zero force and back off until the force is below half the entry threshold (docs/robustness.md)")
+    debounce: int = Field(5, ge=1, le=10_000, description="consecutive ticks a contact entry or exit condition must hold (1: one sample, the paper rule)")
+    noise_k: float = Field(5.0, ge=0.0, le=100.0, description="entry threshold in standard deviations of the averaged force's noise, estimated online while free (0: enter_force alone, the paper rule)")
+    noise_window: float = Field(10.0, ge=1.0, le=1e4, description="samples of the exponential force average that entry and exit decide on (1: the raw reading, the paper rule)")
+    press_entry: bool = Field(True, description="register a contact whenever the follower presses, wherever the mapped leader is (off, the paper rule: only when the mapped leader is not more than exit_margin behind)")
+    release_pull: bool = Field(True, description="when the operator no longer pushes and the mapped leader is outside, aim at zero force and back off until the force is below half the entry threshold (docs/robustness.md; off: the paper rule)")
 
 
 class Safety(_M):
     """Force safety layer and rate limits (issue 12, docs/robustness.md)."""
 
-    max_force: float = Field(0.0, ge=0.0, le=1e5, description="largest force the follower may hold on an object, N: the reference backs off above it in every state (0: off)")
+    max_force: float = Field(12.0, ge=0.0, le=1e5, description="largest force the follower may hold on an object, N: the reference backs off above it in every state (0: off, the paper rule)")
     rate: float = Field(30.0, gt=0.0, le=1e4, description="back-off bandwidth of the safety layer and the release, 1/s (rate = rate * force / max(K^, k_floor))")
     k_floor: float = Field(1000.0, gt=0.0, le=1e7, description="smallest stiffness the back-off rate assumes, N/m")
     speed: float = Field(0.25, gt=0.0, le=10.0, description="largest back-off speed, m/s")
-    push_factor: float = Field(0.0, ge=0.0, le=1e3, description="with max_force set, the limit is also at most push_factor * (the operator's present push along the normal) + push_offset (0: off)")
+    push_factor: float = Field(2.0, ge=0.0, le=1e3, description="with max_force set, the limit is also at most push_factor * (the operator's present push along the normal) + push_offset (0: off, the paper rule)")
     push_offset: float = Field(1.0, ge=0.0, le=1e4, description="the relative limit's offset, N")
-    approach_speed_max: float = Field(0.0, ge=0.0, le=10.0, description="on a free object axis the reference moves into the object no faster than this, m/s (0: off): a first touch's impact force is v sqrt(K m)")
-    approach_zone: float = Field(0.0, ge=0.0, le=10.0, description="the approach speed limit acts only within this distance of the axis's last contact surface, m (0: everywhere, also before any contact)")
-    accel_jerk_max: float = Field(0.0, ge=0.0, le=1e9, description="rate limit on the mapped leader acceleration the free reference feeds forward, m/s^3 (0: off); an Omni joint stop is otherwise an acceleration step")
+    approach_speed_max: float = Field(0.02, ge=0.0, le=10.0, description="on a free object axis the reference moves into the object no faster than this, m/s (0: off, the paper rule): a first touch's impact force is v sqrt(K m)")
+    approach_zone: float = Field(0.015, ge=0.0, le=10.0, description="the approach speed limit acts only within this distance of the axis's last contact surface, m (0: everywhere, also before any contact; paper rule: 0 with the limit off)")
+    accel_jerk_max: float = Field(50.0, ge=0.0, le=1e9, description="rate limit on the mapped leader acceleration the free reference feeds forward, m/s^3 (0: off, the paper rule); an Omni joint stop is otherwise an acceleration step")
     follower_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each PUMA560 joint command, N m (0: none; one number or joints 1-3)")
     leader_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each Omni joint command, N m (0: none; one number or joints 1-3)")
 
@@ -406,6 +408,19 @@ class Guard(_M):
     max_joint_speed: float = Field(1.0e5, gt=0.0, le=1e12, description="|q'| of either arm beyond which the run stops, rad/s")
 
 
+#: ``contact_rule = "paper"``: the value every key of the robust contact rule (issue 12,
+#: docs/robustness.md) takes where the scenario does not give it; the presets' rule before
+#: issue 12 made the robust rule the default (docs/deviations.md, "Contact rule")
+PAPER_CONTACT_RULE: dict[str, dict] = {
+    "sensor": {"tare": "none", "tare_still_speed": 1.0e-3},
+    "estimator": {"p_max": 10.0, "gate_max_residual": 0.02, "gate_close_residual": 0.1, "gate_relaxed_k_std": 0.0,
+                  "gate_min_force_range": 0.0, "residual_force_floor": 1.0},
+    "selection": {"debounce": 1, "noise_k": 0.0, "noise_window": 1.0, "press_entry": False, "release_pull": False},
+    "safety": {"max_force": 0.0, "push_factor": 0.0, "approach_speed_max": 0.0, "approach_zone": 0.0,
+               "accel_jerk_max": 0.0},
+}
+
+
 class Scenario(_M):
     """A complete, validated run description."""
 
@@ -419,6 +434,11 @@ class Scenario(_M):
                       "leader, (2 seed + 2) follower) and the sensor noise (xoshiro256** from SplitMix64 of "
                       "stream 3 of the seed); one seed, one run")
     record_every: int = Field(1, ge=1, description="record every n-th tick")
+    contact_rule: Literal["robust", "paper"] = Field(
+        "robust", description="defaults of the contact keys: robust (debounced noise-floor entry, press entry, "
+        "release on pull-away, tracked tare, force-range gate, 12 N and 2 F_h + 1 N force limit, approach and "
+        "jerk limits; docs/robustness.md) or paper (the paper presets' rule before issue 12: one-sample "
+        "entry, no tare, no limits; teleadapt.scenario.PAPER_CONTACT_RULE); keys a scenario gives win either way")
     leader: Leader = Field(Leader(), description="the PHANTOM Omni and its controller (eq. 10-12)")
     follower: Follower = Field(Follower(), description="the PUMA560 and its controller (eq. 28-30)")
     mapping: MappingCfg = Field(MappingCfg(), description="workspace mapping of eq. 9")
@@ -432,6 +452,21 @@ class Scenario(_M):
     safety: Safety = Field(Safety(), description="force safety layer, actuator limits and acceleration rate limit (issue 12)")
     channel: Channel = Field(Channel(), description="communication channel between the sides")
     guard: Guard = Field(Guard(), description="when a run counts as diverged")
+
+    @model_validator(mode="after")
+    def _apply_contact_rule(self):
+        # the paper rule fills the contact keys the scenario does not give; they stay "unset", so
+        # that override(contact_rule=...) switches them (Scenario.override dumps set keys only)
+        if self.contact_rule == "paper":
+            for section, keys in PAPER_CONTACT_RULE.items():
+                sub = getattr(self, section)
+                fill = {k: v for k, v in keys.items() if k not in sub.model_fields_set}
+                if fill:
+                    new = sub.model_copy(update=fill)
+                    object.__setattr__(new, "__pydantic_fields_set__", set(sub.model_fields_set))
+                    object.__setattr__(self, section, new)
+            self.estimator._check_gate()
+        return self
 
     @model_validator(mode="after")
     def _check_actions(self):

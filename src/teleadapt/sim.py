@@ -159,6 +159,7 @@ def build(sc: Scenario) -> Built:
                force_threshold=e.force_threshold, p_max=e.p_max, gate_min_updates=e.gate_min_updates,
                gate_min_range=e.gate_min_range, gate_k_min=e.gate_k_min, gate_max_residual=e.gate_max_residual,
                gate_close_residual=e.gate_close_residual, gate_max_k_std=e.gate_max_k_std,
+               gate_relaxed_k_std=e.gate_relaxed_k_std, gate_relax_updates=round(e.gate_relax_after / sc.dt),
                residual_window=e.residual_window, residual_force_floor=e.residual_force_floor,
                auto_reset_after=e.auto_reset_after if e.auto_reset_after > 0 else np.inf,
                gate_min_force_range=e.gate_min_force_range)

@@ -1,6 +1,11 @@
 """Save golden traces of every embedded preset from the current loop.
 
-    python tests/golden/make_golden.py        # rewrites tests/golden/<preset>.npz
+    python tests/golden/make_golden.py          # rewrites tests/golden/<preset>.npz
+    python tests/golden/make_golden.py paper    # rewrites tests/golden/paper-rule/<preset>.npz
+
+The first set is the presets as they are (the robust contact rule); the second the same presets
+with ``contact_rule = "paper"``, the loop before issue 12's rule became the default (those files
+were saved before the change and are the regression test of the paper rule).
 
 Each file holds, per recorded signal, every ``STRIDE``-th row of the full-rate trace and
 full-rate column statistics (sum, sum of squares, min, max over the whole run, NaN-aware), so a
@@ -18,6 +23,8 @@ import numpy as np
 
 STRIDE = 20
 HERE = Path(__file__).resolve().parent
+#: golden set -> (folder, scenario override)
+SETS = {"robust": (HERE, {}), "paper": (HERE / "paper-rule", {"contact_rule": "paper"})}
 
 
 def column_stats(x2: np.ndarray) -> np.ndarray:
@@ -39,22 +46,24 @@ def summarize(trace) -> dict[str, np.ndarray]:
     return out
 
 
-def main() -> None:
+def main(which: str = "robust") -> None:
     from teleadapt.scenario import list_presets, load_scenario
     from teleadapt.sim import simulate
+
+    folder, override = SETS[which]
 
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=HERE, capture_output=True, text=True).stdout.strip()
     except OSError:
         commit = ""
     for name in list_presets():
-        tr = simulate(load_scenario(name))
+        tr = simulate(load_scenario(name).override(override))
         data = summarize(tr)
         data["meta/commit"] = np.array(commit)
         data["meta/ticks"] = np.array(tr.meta["ticks"])
-        np.savez_compressed(HERE / f"{name}.npz", **data)
+        np.savez_compressed(folder / f"{name}.npz", **data)
         print(name, tr.meta["ticks"], "ticks", file=sys.stderr)
 
 
 if __name__ == "__main__":
-    main()
+    main(*(sys.argv[1:2] or ["robust"]))

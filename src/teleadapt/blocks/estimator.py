@@ -62,7 +62,10 @@ admittance model only when, since the last reset, *all* of
 * ``K^ >= gate_k_min`` (N/m),
 * the standard error of ``K^``, ``sigma_e sqrt(P_KK) / l`` with ``sigma_e^2`` the averaged
   squared residual, is at most ``gate_max_k_std K^`` (the covariance criterion: it keeps
-  the gate shut under sensor noise until K is actually determined).
+  the gate shut under sensor noise until K is actually determined); after
+  ``gate_relax_updates`` updates without it, ``gate_relaxed_k_std`` (when larger) instead:
+  a precise estimate where the noise allows one, a coarser one rather than none (0.3 N of
+  noise on 500 N/m never reaches 1 %, issue 12).
 
 Once open, the gate is latched until the next reset, except that it closes again when the
 averaged normalised residual exceeds ``gate_close_residual`` or ``K^`` falls below
@@ -185,6 +188,8 @@ class WRLSParams(NamedTuple):
     residual_force_floor: float
     auto_reset_after: float
     gate_min_force_range: float = 0.0  # N, 0: the penetration range alone (issue 12)
+    gate_relaxed_k_std: float = 0.0  # relative K^ standard error accepted after gate_relax_updates (0: off)
+    gate_relax_updates: float = 0.0  # updates since the reset after which gate_relaxed_k_std applies
 
 
 def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
@@ -194,7 +199,8 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
          gate_k_min: float = 10.0, gate_max_residual: float = 0.02,
          gate_close_residual: float = 0.1, gate_max_k_std: float = 0.01,
          residual_window: float = 20.0, residual_force_floor: float = 1.0,
-         auto_reset_after: float = 100.0, gate_min_force_range: float = 0.0) -> WRLSParams:
+         auto_reset_after: float = 100.0, gate_min_force_range: float = 0.0,
+         gate_relaxed_k_std: float = 0.0, gate_relax_updates: float = 0.0) -> WRLSParams:
     """Parameters of the WRLS estimator of eq. 42-48 with its guards and gate.
 
     Defaults: the paper's ``P(0) = 10000 I``, ``theta(0) = 0``, ``lambda = 0.90`` (sec. 5);
@@ -284,7 +290,9 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
                       residual_force_floor=residual_force_floor,
                       auto_reset_after=auto_reset_after,
                       gate_min_force_range=checked_float("gate_min_force_range", gate_min_force_range, 0.0, 1e6,
-                                                         unit="N"))
+                                                         unit="N"),
+                      gate_relaxed_k_std=checked_float("gate_relaxed_k_std", gate_relaxed_k_std, 0.0, 1e3),
+                      gate_relax_updates=checked_float("gate_relax_updates", gate_relax_updates, 0.0, 1e12))
 
 
 def estimator_state(p: WRLSParams, x0=None) -> np.ndarray:
@@ -457,7 +465,9 @@ def estimator_step(p, state, axis, x, xdot, f):
                    and row[F_HI] - row[F_LO] >= p.gate_min_force_range + 6.0 * np.sqrt(row[RESID_MS])))
           and row[RESID_AVG] <= p.gate_max_residual
           and k_hat >= p.gate_k_min
-          and k_std <= p.gate_max_k_std * k_hat):
+          and k_std <= (p.gate_relaxed_k_std if (p.gate_relaxed_k_std > p.gate_max_k_std
+                                                 and row[N_UPD] >= p.gate_relax_updates)
+                        else p.gate_max_k_std) * k_hat):
         row[GATE] = 1.0
     return row[GATE]
 

@@ -118,8 +118,8 @@ class ReferenceState(NamedTuple):
     pva: np.ndarray  # (3,) [penetration, velocity, acceleration] along the normal
     # issue 12 (selection module docstring): per axis [force average, its noise variance,
     # entry count, exit count, release back-off (m), safety back-off (m), last free reference
-    # (m), variance samples, surface known, force at the onset (N)]
-    rob: np.ndarray = np.zeros((3, 10))
+    # (m), variance samples, surface known, force at the onset (N), follower at the onset (m)]
+    rob: np.ndarray = np.zeros((3, 11))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((4, 3))  # the sensor's tare (the loop passes the sensor's own)
 
@@ -129,7 +129,7 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
     z = np.zeros
     return ReferenceState(**{k: rows[k] for k in OUTPUTS}, est=est, est_out=est_out, adm=adm, bw=bw, mode=z(3),
                           surf=z(3), trusted=z((3, 2)), pen=z(3), blend_active=z(3), blend_anchor=z(3), blend_t0=z(3),
-                          blend_T=z(3), pva=z(3), rob=z((3, 10)), acc_f=z(3), tare=z((4, 3)))
+                          blend_T=z(3), pva=z(3), rob=z((3, 11)), acc_f=z(3), tare=z((4, 3)))
 
 
 @njit(cache=True, inline="always")
@@ -271,11 +271,16 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     rob[a, 4] = 0.0
                     rob[a, 8] = 1.0  # a surface is known on this axis
                     rob[a, 9] = f_dec  # force at the onset
+                    rob[a, 10] = X_f[a]  # where the follower was at the onset
             else:
                 depth = n * (X_f[a] - surf[a])  # the follower (measured) against the contact surface
                 # withdrawn exit_margin without the force falling, or advanced exit_margin
-                # without it rising: the reading is drift, not contact
-                withdrawn = releasing and depth < -sp.exit_margin
+                # without it rising: the reading is drift, not contact. Withdrawn counts from
+                # the deeper of the surface in use and the onset point: a drifting reading
+                # moves the estimated surface out with the follower (x^_e ran 600 -> 517 mm
+                # under 0.05 N/s of drift), the onset point stays where the touch was
+                d_on = n * (X_f[a] - rob[a, 10])
+                withdrawn = releasing and (depth < -sp.exit_margin or d_on < -sp.exit_margin)
                 advanced = state == LEARN and depth > sp.exit_margin and f_dec - rob[a, 9] < 0.5 * thr
                 if (fh_n < sp.leave_force and leader_pen < 0.0 and (
                         f_dec < 0.5 * thr or (not sp.press_entry and leader_pen < -sp.exit_margin))) \
