@@ -215,3 +215,71 @@ def test_jerk_limit_keeps_the_fed_forward_acceleration_from_jumping():
     assert res[0.0][0] > 100.0 and res[50.0][0] > 100.0  # the same leader
     assert res[0.0][1] > 20.0  # N m per tick without the limit (measured 32)
     assert res[50.0][1] < 0.1 * res[0.0][1]
+
+
+# ------------------------------------------------------------------ 2026-12-16: defaults and fixes
+
+
+def test_contact_rule_fills_only_the_keys_a_scenario_does_not_give():
+    from teleadapt.scenario import PAPER_CONTACT_RULE
+
+    robust = load_scenario("paper-ideal-object1")
+    assert robust.contact_rule == "robust" and robust.selection.debounce == 5 and robust.safety.max_force == 12.0
+    paper = robust.override({"contact_rule": "paper", "selection.debounce": 3})
+    for sec, keys in PAPER_CONTACT_RULE.items():
+        for k, v in keys.items():
+            if (sec, k) != ("selection", "debounce"):
+                assert getattr(getattr(paper, sec), k) == v, f"{sec}.{k}"
+    assert paper.selection.debounce == 3  # given: kept
+    back = paper.override({"contact_rule": "robust"})  # the filled keys are not "given": they switch back
+    assert back.safety.max_force == 12.0 and back.selection.noise_k == 5.0 and back.selection.debounce == 3
+
+
+def test_servo_stop_time_is_the_peak_error_of_the_joint_loop():
+    """The landing profile's T_stop: the peak of e with e'' + kv e' + kp e = 0, e(0) = 0,
+    e'(0) = 1, against a fine explicit integration, under-, critically and over-damped."""
+    from teleadapt.sim import servo_stop_time
+
+    for kp, kv in ((800.0, 40.0), (400.0, 40.0), (100.0, 40.0), (800.0, 4.0)):
+        dt, e, v, peak = 1e-6, 0.0, 1.0, 0.0
+        for _ in range(400_000):
+            v += dt * (-kv * v - kp * e)
+            e += dt * v
+            peak = max(peak, e)
+        assert servo_stop_time(kp, kv) == pytest.approx(peak, rel=1e-3), (kp, kv)
+    assert servo_stop_time([800.0, 100.0, 800.0], [40.0, 40.0, 40.0]) == pytest.approx(servo_stop_time(100.0, 40.0))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("K", [20_000.0, 50_000.0])
+def test_landing_on_a_known_stiff_surface_keeps_the_second_touch_within_the_limit(K):
+    """The session's second touch lands on the surface the first one found: along the landing
+    profile its sustained force stays below 2 push + 1 N; without it (landing_force = 0) the
+    20 mm/s approach overshoots (measured 6.1 N / 7.6 N)."""
+    kw = {"follower.perturbation.payload_kg": 0.0, "objects.0.stiffness": K}
+    on, off = _session(**kw), _session(**kw, **{"safety.landing_force": 0.0})
+    limit = 2.0 * on["operator_push_peak_N"] + 1.0
+    assert off["sustained_force_max_N"] > limit
+    assert on["sustained_force_max_N"] < limit and on["healthy"], on["problems"]
+
+
+@pytest.mark.slow
+def test_a_drifting_reading_is_let_go_at_the_pull_away():
+    """0.05 N/s of drift during a 14 s hold moves x^_e out with the follower; the release counts
+    the withdrawal from the onset point too, so no contact state outlives the pull-away by
+    0.3 s (it was 8.6 s). K^ itself is not observable under drift (docs/robustness.md)."""
+    m = _session(**{"sensor.bias": -1.0, "sensor.drift": 0.05})
+    assert m["false_contact_max_s"] <= 0.3 and m["contacts_n"] >= 2 and m["contacts_admittance_all"]
+
+
+@pytest.mark.slow
+def test_the_relaxed_gate_engages_the_admittance_under_heavy_noise():
+    """0.3 N of noise on 500 N/m never reaches the 1 % K^ standard error: after 0.5 s the gate
+    accepts 5 %, every contact reaches admittance and K^ ends within 10 %; with the relaxed limit
+    off the gate stays shut."""
+    noise = {"sensor.noise_std": 0.3}
+    m = _session(**noise)
+    assert m["contacts_n"] >= 2 and m["contacts_admittance_all"], m["problems"]
+    assert all(c["K_rel_error_end"] <= 0.10 for c in m["contacts"])
+    shut = _session(**noise, **{"estimator.gate_relaxed_k_std": 0.0})
+    assert not shut["contacts_admittance_all"]

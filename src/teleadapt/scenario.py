@@ -349,6 +349,8 @@ class Safety(_M):
     approach_speed_max: float = Field(0.02, ge=0.0, le=10.0, description="on a free object axis the reference moves into the object no faster than this, m/s (0: off, the paper rule): a first touch's impact force is v sqrt(K m)")
     approach_zone: float = Field(0.015, ge=0.0, le=10.0, description="the approach speed limit acts only within this distance of the axis's last contact surface, m (0: everywhere, also before any contact; paper rule: 0 with the limit off)")
     accel_jerk_max: float = Field(50.0, ge=0.0, le=1e9, description="rate limit on the mapped leader acceleration the free reference feeds forward, m/s^3 (0: off, the paper rule); an Omni joint stop is otherwise an acceleration step")
+    landing_force: float = Field(1.0, ge=0.0, le=1e4, description="within approach_zone of a known surface the approach speed also falls so that the follower's overshoot into the trusted stiffness K^ stays near this, N (0: off, the paper rule): sqrt(v_t^2 + 2 landing_decel gap), v_t = landing_force / (K^ times the follower servo's stopping time, from its gains)")
+    landing_decel: float = Field(0.5, gt=0.0, le=1e3, description="deceleration of that landing profile, m/s^2")
     follower_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each PUMA560 joint command, N m (0: none; one number or joints 1-3)")
     leader_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each Omni joint command, N m (0: none; one number or joints 1-3)")
 
@@ -417,7 +419,7 @@ PAPER_CONTACT_RULE: dict[str, dict] = {
                   "gate_min_force_range": 0.0, "residual_force_floor": 1.0},
     "selection": {"debounce": 1, "noise_k": 0.0, "noise_window": 1.0, "press_entry": False, "release_pull": False},
     "safety": {"max_force": 0.0, "push_factor": 0.0, "approach_speed_max": 0.0, "approach_zone": 0.0,
-               "accel_jerk_max": 0.0},
+               "accel_jerk_max": 0.0, "landing_force": 0.0},
 }
 
 

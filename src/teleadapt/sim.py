@@ -177,7 +177,9 @@ def build(sc: Scenario) -> Built:
                            jerk_max=sc.safety.accel_jerk_max if sc.safety.accel_jerk_max > 0 else np.inf,
                            push_factor=sc.safety.push_factor, push_offset=sc.safety.push_offset,
                            approach_speed_max=sc.safety.approach_speed_max if sc.safety.approach_speed_max > 0
-                           else np.inf, approach_zone=sc.safety.approach_zone)
+                           else np.inf, approach_zone=sc.safety.approach_zone,
+                           landing_force=sc.safety.landing_force, landing_decel=sc.safety.landing_decel,
+                           landing_time=servo_stop_time(sc.follower.gains.kp, sc.follower.gains.kv))
     normal = np.zeros(3)
     has_object = np.zeros(3, np.bool_)
     for j in range(env.axis.shape[0]):
@@ -213,6 +215,30 @@ def build(sc: Scenario) -> Built:
                        sensor_state=sensor_state(sc.seed), X_r0=X_r0, seed=sc.seed)
     n_ticks = int(round(sc.duration / dt))
     return Built(sc, P, state, n_ticks, mods, mp)
+
+
+def servo_stop_time(kp, kv) -> float:
+    """The follower servo's stopping distance per unit speed, s: the peak of the error
+    ``e`` of ``e'' + kv e' + kp e = 0`` from ``e = 0, e' = 1`` (its reference stopping
+    dead while the follower moves at 1 m/s), the largest over the joints."""
+    worst = 0.0
+    for p, v in zip(np.broadcast_to(np.asarray(kp, float), 3), np.broadcast_to(np.asarray(kv, float), 3)):
+        if p <= 0.0:
+            return np.inf
+        w = np.sqrt(p)
+        z = v / (2.0 * w)
+        if z < 1.0:
+            wd = w * np.sqrt(1.0 - z * z)
+            tp = np.arctan2(wd, z * w) / wd
+            peak = np.exp(-z * w * tp) * np.sin(wd * tp) / wd
+        elif z == 1.0:
+            peak = 1.0 / (w * np.e)
+        else:
+            r1, r2 = -z * w + w * np.sqrt(z * z - 1.0), -z * w - w * np.sqrt(z * z - 1.0)
+            tp = np.log(r2 / r1) / (r1 - r2)
+            peak = (np.exp(r1 * tp) - np.exp(r2 * tp)) / (r1 - r2)
+        worst = max(worst, float(peak))
+    return worst
 
 
 def _torque_limit(v) -> np.ndarray:

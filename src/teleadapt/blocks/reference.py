@@ -342,12 +342,27 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             _free_reference(X_r, Xd_r, Xdd_r, b_on, b_x, b_t0, b_T, a, X_m, Xd_m, xdd_src, t)
             if new == 0 and sp.approach_speed_max < np.inf:
                 # safe first touch: into the object no faster than approach_speed_max
-                lim = sp.approach_speed_max * dt
+                vlim = sp.approach_speed_max
+                alim = 0.0
                 near = sp.approach_zone <= 0.0 or (rob[a, 8] > 0.5 and n * (X_r[a] - surf[a]) > -sp.approach_zone)
+                if near and sp.landing_force > 0.0 and rob[a, 8] > 0.5 and trusted[a, 0] > 0.0:
+                    # landing on the known surface: slow enough that the servo's overshoot
+                    # into a stiffness K^ stays near landing_force (selection module docstring);
+                    # on the profile the reference decelerates at landing_decel (fed forward)
+                    gap = n * (surf[a] - rob[a, 6])
+                    if gap < 0.0:
+                        gap = 0.0
+                    vt = sp.landing_force / (trusted[a, 0] * sp.landing_time)
+                    vl = np.sqrt(vt * vt + 2.0 * sp.landing_decel * gap)
+                    if vl < vlim:
+                        vlim = vl
+                        if gap > 0.0:
+                            alim = -sp.landing_decel
+                lim = vlim * dt
                 if near and tick > 0 and ev != EV_EXIT and n * (X_r[a] - rob[a, 6]) > lim:
                     X_r[a] = rob[a, 6] + n * lim
-                    Xd_r[a] = n * sp.approach_speed_max
-                    Xdd_r[a] = 0.0
+                    Xd_r[a] = n * vlim
+                    Xdd_r[a] = n * alim
                 rob[a, 6] = X_r[a]
             if new == LEARN:
                 # before the estimate is trusted the follower neither follows the (soft,

@@ -62,7 +62,12 @@ more than ``max_force`` in steady state. With ``push_factor > 0`` the limit is a
 the object no faster than this (the follower then lags the mapped leader): the impact
 force of a first touch is ``v sqrt(K m)``; 0.1 m/s on 50 000 N/m gave 84 N. With
 ``approach_zone > 0`` only within that distance of the axis's last contact surface (free
-space elsewhere is tracked at full speed; the first touch is not limited).
+space elsewhere is tracked at full speed; the first touch is not limited). Landing on a
+known surface (``landing_force > 0``, a trusted ``K^``): the limit falls to
+``sqrt(v_t^2 + 2 landing_decel gap)`` with ``v_t = landing_force / (K^ landing_time)``, ``gap``
+the reference's distance to the surface and ``landing_time`` the follower servo's stopping
+distance per unit speed, so that the overshoot of a touch, ``K^ v landing_time``, stays near
+``landing_force`` (20 mm/s into 20 000 N/m otherwise overshoots by 0.26 mm, 5 N).
 
 While learning, an operator who does not push (``release_pull``) lets go as above (once
 trusted: not pushing and the mapped leader outside the surface estimate or ``exit_margin``
@@ -116,6 +121,9 @@ class SelectionParams(NamedTuple):
     push_offset: float = 1.0  # N
     approach_speed_max: float = float("inf")  # m/s, free reference speed into an object axis
     approach_zone: float = 0.0  # m, the speed limit acts within this of the last contact surface (0: everywhere)
+    landing_force: float = 0.0  # N, force overshoot allowed when landing on a known surface (0: off)
+    landing_decel: float = 0.5  # m/s^2, deceleration of the landing profile
+    landing_time: float = 0.0  # s, the follower's stopping distance per unit speed (its servo's peak error)
 
 
 def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
@@ -125,7 +133,9 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
                      max_force: float = float("inf"), safety_rate: float = 30.0,
                      safety_k_floor: float = 1000.0, safety_speed: float = 0.25,
                      jerk_max: float = float("inf"), push_factor: float = 0.0, push_offset: float = 1.0,
-                     approach_speed_max: float = float("inf"), approach_zone: float = 0.0) -> SelectionParams:
+                     approach_speed_max: float = float("inf"), approach_zone: float = 0.0,
+                     landing_force: float = 0.0, landing_decel: float = 0.5,
+                     landing_time: float = 0.0) -> SelectionParams:
     """Hysteresis thresholds of the selection matrix (N) and the learning-phase rate."""
     if not enter_force > 0:
         raise ValueError(f"selection.enter_force: must be > 0 N, got {enter_force}")
@@ -148,12 +158,16 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
                     ("safety_speed", safety_speed), ("jerk_max", jerk_max)):
         if not v > 0:
             raise ValueError(f"safety.{name}: must be > 0, got {v}")
+    if not (landing_force >= 0 and landing_decel > 0 and landing_time >= 0):
+        raise ValueError(f"safety.landing_force, safety.landing_decel: must be >= 0 and > 0, got {landing_force}, "
+                         f"{landing_decel}")
     robust = bool(debounce > 1 or noise_k > 0 or press_entry or release_pull)
     return SelectionParams(float(enter_force), float(leave_force), float(learn_rate), float(exit_margin),
                            float(transfer_speed), robust, float(debounce), float(noise_k), float(noise_window),
                            bool(press_entry), bool(release_pull), float(max_force), float(safety_rate),
                            float(safety_k_floor), float(safety_speed), float(jerk_max), float(push_factor),
-                           float(push_offset), float(approach_speed_max), float(approach_zone))
+                           float(push_offset), float(approach_speed_max), float(approach_zone), float(landing_force),
+                           float(landing_decel), float(landing_time))
 
 
 @njit(cache=True)
