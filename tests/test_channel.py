@@ -107,12 +107,14 @@ def test_live_cli_accepts_the_channel_keys(tmp_path):
 
 def test_the_robust_rule_bounds_the_force_of_a_delay_destabilised_loop_and_the_layer_stabilises_it(obj1):
     """The same loop with the default (robust) contact rule: its force safety layer keeps the
-    unstable loop's force to some 130 N (against 25 kN with the paper rule, below), the loop still
-    generates energy; with the passivity layer on it is bounded."""
+    unstable loop's contact force to some 40 N (against 25 kN with the paper rule, below), but the
+    loop still generates energy and the operator meets 58 N; with the passivity layer on it is
+    bounded. Unstable as in the maps (docs/channel.md): a force above ten times the 2 N push."""
     sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0})
     off = compute_metrics(simulate(sc))
     on = compute_metrics(simulate(sc.override({"channel.passivity": "tdpa"})))
-    assert 50 < off["F_e_max_N"] < 1000 and off["energy_min_J"] < -100  # the operator pushes 2 N at most
+    assert max(off["F_e_max_N"], off["F_h_max_N"]) > 20.0 and off["F_e_max_N"] < 1000  # the operator pushes 2 N
+    assert off["energy_min_J"] < -100
     assert on["finite"] and on["F_e_max_N"] < 50 and on["F_h_max_N"] < 100
     assert on["energy_min_J"] >= -1e-9 and on["dissipated_J"] > 0
 

@@ -283,3 +283,14 @@ def test_the_relaxed_gate_engages_the_admittance_under_heavy_noise():
     assert all(c["K_rel_error_end"] <= 0.10 for c in m["contacts"])
     shut = _session(**noise, **{"estimator.gate_relaxed_k_std": 0.0})
     assert not shut["contacts_admittance_all"]
+
+
+@pytest.mark.slow
+def test_a_soft_object_under_heavy_noise_is_pressed_only_inside_a_registered_contact():
+    """0.3 N of noise on 50 N/m, no follower compensator: the drift test reads the slow force
+    average, so the object's slow rise is not re-tared away (measured before: 2.9 s pressing
+    unregistered, 20 short contacts, 9 N sustained)."""
+    m = _session(**{"sensor.noise_std": 0.3, "objects.0.stiffness": 50.0, "follower.perturbation.payload_kg": 0.0,
+                    "follower.compensator.enabled": False})
+    assert m["unhandled_contact_max_s"] <= 0.1 and m["false_contact_max_s"] <= 0.3
+    assert m["contacts_n"] <= 4 and m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0

@@ -118,8 +118,9 @@ class ReferenceState(NamedTuple):
     pva: np.ndarray  # (3,) [penetration, velocity, acceleration] along the normal
     # issue 12 (selection module docstring): per axis [force average, its noise variance,
     # entry count, exit count, release back-off (m), safety back-off (m), last free reference
-    # (m), variance samples, surface known, force at the onset (N), follower at the onset (m)]
-    rob: np.ndarray = np.zeros((3, 11))
+    # (m), variance samples, surface known, force at the onset (N, slow average), follower at the
+    # onset (m), slow force average (10 noise_window samples, N)]
+    rob: np.ndarray = np.zeros((3, 12))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((4, 3))  # the sensor's tare (the loop passes the sensor's own)
 
@@ -129,7 +130,7 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
     z = np.zeros
     return ReferenceState(**{k: rows[k] for k in OUTPUTS}, est=est, est_out=est_out, adm=adm, bw=bw, mode=z(3),
                           surf=z(3), trusted=z((3, 2)), pen=z(3), blend_active=z(3), blend_anchor=z(3), blend_t0=z(3),
-                          blend_T=z(3), pva=z(3), rob=z((3, 11)), acc_f=z(3), tare=z((4, 3)))
+                          blend_T=z(3), pva=z(3), rob=z((3, 12)), acc_f=z(3), tare=z((4, 3)))
 
 
 @njit(cache=True, inline="always")
@@ -240,6 +241,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             w = sp.noise_window
             fa = rob[a, 0] + (fm - rob[a, 0]) / w
             rob[a, 0] = fa
+            rob[a, 11] += (fm - rob[a, 11]) / (10.0 * w)  # the drift test's slower average
             f_dec = fa
             if state == 0:
                 dv = fm - fa
@@ -270,7 +272,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     rob[a, 3] = 0.0
                     rob[a, 4] = 0.0
                     rob[a, 8] = 1.0  # a surface is known on this axis
-                    rob[a, 9] = f_dec  # force at the onset
+                    rob[a, 9] = rob[a, 11]  # force at the onset (slow average)
                     rob[a, 10] = X_f[a]  # where the follower was at the onset
             else:
                 depth = n * (X_f[a] - surf[a])  # the follower (measured) against the contact surface
@@ -281,10 +283,19 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # under 0.05 N/s of drift), the onset point stays where the touch was
                 d_on = n * (X_f[a] - rob[a, 10])
                 withdrawn = releasing and (depth < -sp.exit_margin or d_on < -sp.exit_margin)
-                advanced = state == LEARN and depth > sp.exit_margin and f_dec - rob[a, 9] < 0.5 * thr
+                # the follower and the mapped leader are exit_margin outside where the touch
+                # began and nothing is read: no contact, whatever the operator's force (under
+                # 0.3 N of noise on 50 N/m the estimate ran 30 mm out and an operator pressing
+                # 0.3 N on the way out held the state; a follower that a safety back-off holds
+                # off while the leader is still inside keeps its contact)
+                left = (d_on < -sp.exit_margin and n * (X_m[a] - rob[a, 10]) < -sp.exit_margin
+                        and f_dec < 0.5 * thr)
+                # (on the slow average: under 0.3 N of noise a soft object's rise, 0.25 N over
+                # 5 mm of 50 N/m, was lost in the 10-sample average's noise and re-tared away)
+                advanced = state == LEARN and depth > sp.exit_margin and rob[a, 11] - rob[a, 9] < 0.5 * thr
                 if (fh_n < sp.leave_force and leader_pen < 0.0 and (
                         f_dec < 0.5 * thr or (not sp.press_entry and leader_pen < -sp.exit_margin))) \
-                        or withdrawn or advanced:
+                        or withdrawn or advanced or left:
                     rob[a, 3] += 1.0
                 else:
                     rob[a, 3] = 0.0
@@ -296,6 +307,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                         # re-tare the sensor axis: what it reads is not a contact
                         tare[0, a] += n * f_dec
                         rob[a, 0] = 0.0
+                        rob[a, 11] = 0.0
                 elif state == LEARN and gate:
                     new = ADMIT
                     ev = EV_TRUST
