@@ -362,6 +362,9 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # into a stiffness K^ stays near landing_force (selection module docstring);
                     # on the profile the reference decelerates at landing_decel (fed forward)
                     gap = n * (surf[a] - rob[a, 6])
+                    gf = n * (surf[a] - X_f[a])  # a follower ahead of its reference lands first
+                    if gf < gap:
+                        gap = gf
                     if gap < 0.0:
                         gap = 0.0
                     vt = sp.landing_force / (trusted[a, 0] * sp.landing_time)
