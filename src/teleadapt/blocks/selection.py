@@ -161,6 +161,9 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
     if not (landing_force >= 0 and landing_decel > 0 and landing_time >= 0):
         raise ValueError(f"safety.landing_force, safety.landing_decel: must be >= 0 and > 0, got {landing_force}, "
                          f"{landing_decel}")
+    if landing_force > 0 and not landing_time > 0:
+        raise ValueError(f"safety.landing_force = {landing_force} N needs the follower servo's stopping time "
+                         f"landing_time > 0 s (teleadapt.sim.servo_stop_time), got {landing_time}")
     robust = bool(debounce > 1 or noise_k > 0 or press_entry or release_pull)
     return SelectionParams(float(enter_force), float(leave_force), float(learn_rate), float(exit_margin),
                            float(transfer_speed), robust, float(debounce), float(noise_k), float(noise_window),
