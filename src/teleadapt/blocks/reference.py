@@ -119,7 +119,7 @@ class ReferenceState(NamedTuple):
     # issue 12 (selection module docstring): per axis [force average, its noise variance,
     # entry count, exit count, release back-off (m), safety back-off (m), last free reference
     # (m), variance samples, surface known, force at the onset (N, slow average), follower at the
-    # onset (m), slow force average (10 noise_window samples, N)]
+    # onset (m), slow force average (10 x noise_window samples, N)]
     rob: np.ndarray = np.zeros((3, 12))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((4, 3))  # the sensor's tare (the loop passes the sensor's own)

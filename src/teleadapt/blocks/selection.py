@@ -72,9 +72,13 @@ distance per unit speed, so that the overshoot of a touch, ``K^ v landing_time``
 While learning, an operator who does not push (``release_pull``) lets go as above (once
 trusted: not pushing and the mapped leader outside the surface estimate or ``exit_margin``
 behind the follower); a reading that does not fall as the follower withdraws
-``exit_margin`` behind the contact point, or does not rise as it advances ``exit_margin``
-into the object, is not a contact: the axis is let go and, when the averaged reading is at
-most 2 N, its sensor axis is re-tared by it.
+``exit_margin`` behind the contact point (the surface in use or the follower's position at
+the onset, whichever is deeper), or does not rise as it advances ``exit_margin`` into the
+object (judged on a force average 10 times slower than ``noise_window``), is not a contact:
+the axis is let go and, when the averaged reading is at most 2 N, its sensor axis is re-tared
+by it. A contact also ends when the follower and the mapped leader are both ``exit_margin``
+outside the onset position and the reading is below half the entry threshold, whatever the
+operator's force.
 
 ``jerk_max`` (finite): the mapped leader acceleration the free reference feeds forward is
 rate limited (an Omni hitting a joint stop is an acceleration step).
