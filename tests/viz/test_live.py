@@ -233,3 +233,42 @@ def test_live_app_steps_in_real_time(scenario, free_port, tmp_path):
         assert app.session is not s and 0 < app.session.snapshot().t <= time.perf_counter() - t_restart
     finally:
         app.stop()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_live_app_survives_visers_cross_thread_race(scenario, free_port, tmp_path, monkeypatch):
+    """viser's Event.set from the page thread can raise 'deque mutated during iteration'
+    (seen in CI, it killed the page thread): the frame is skipped and counted, the page lives
+    on; any other error still stops the loop and shows on the page."""
+    pytest.importorskip("viser")
+    from teleadapt.viz.live import LiveApp
+
+    s = LiveSession(build(scenario), record_every=5)
+    s.compile()
+    app = LiveApp(s, port=free_port, out=tmp_path / "rec.npz", verbose=False)
+    try:
+        real_draw = app.draw
+        calls = {"n": 0}
+
+        def racy_draw():
+            calls["n"] += 1
+            if calls["n"] % 2:
+                raise RuntimeError("deque mutated during iteration")
+            real_draw()
+
+        monkeypatch.setattr(app, "draw", racy_draw)
+        t_end = time.perf_counter() + 20.0
+        while calls["n"] < 8 and time.perf_counter() < t_end:
+            time.sleep(0.05)
+        assert calls["n"] >= 8 and app._thread.is_alive()
+        assert app.draw_races >= 4 and app.draws >= 3
+
+        def broken_draw():
+            raise RuntimeError("something else")
+
+        monkeypatch.setattr(app, "draw", broken_draw)
+        app._thread.join(timeout=20.0)
+        assert not app._thread.is_alive()
+        assert "something else" in app.message
+    finally:
+        app.stop()

@@ -652,6 +652,7 @@ class LiveApp:
         self.last_saved: Path | None = None
         self.message = ""
         self.draws = 0
+        self.draw_races = 0  # frames skipped by viser's cross-thread race (_draw_safely)
         s0 = session.snapshot()
         self.nodes = SceneNodes(self.server, self._frame(s0), self.objects)
         self._trail: deque = deque(maxlen=600)
@@ -833,6 +834,23 @@ class LiveApp:
         self.readout.content = self.readout_markdown(s)
         self.draws += 1
 
+    def _draw_safely(self) -> None:
+        """:meth:`draw`, surviving viser's cross-thread race.
+
+        viser (1.1) wakes its asyncio message event from the calling thread as well as through
+        ``call_soon_threadsafe``; when the event loop adds a waiter at that moment, ``Event.set``
+        raises ``RuntimeError: deque mutated during iteration`` in this thread (seen in CI: it
+        killed the page thread). The message is already in viser's buffer when that is raised
+        and the next frame redraws everything, so the frame is counted in ``draw_races`` and
+        skipped.
+        """
+        try:
+            self.draw()
+        except RuntimeError as e:
+            if "mutated during iteration" not in str(e):
+                raise
+            self.draw_races += 1
+
     def _run(self) -> None:
         if self.realtime:
             return self._run_realtime()
@@ -844,7 +862,7 @@ class LiveApp:
                 with self._swap:
                     self.session.step_realtime()
                     if t0 >= next_draw:
-                        self.draw()
+                        self._draw_safely()
                         next_draw = t0 + 1.0 / self.fps
                 if not self.session.recording and self.cb_record.value:
                     # recording stopped by itself (max_record_s): save what it has
@@ -871,7 +889,7 @@ class LiveApp:
                     r = self.session.runner
                     if r is not None and not r.running and r.reason and "stopped" not in self.message:
                         self.message = f"loop stopped ({r.reason})"
-                    self.draw()
+                    self._draw_safely()
                 if not self.session.recording and self.cb_record.value:
                     self.cb_record.value = False
                 self._stop.wait(max(0.0, 1.0 / self.fps - (time.perf_counter() - t0)))
