@@ -254,13 +254,19 @@ def test_servo_stop_time_is_the_peak_error_of_the_joint_loop():
 @pytest.mark.parametrize("K", [20_000.0, 50_000.0])
 def test_landing_on_a_known_stiff_surface_keeps_the_second_touch_within_the_limit(K):
     """The session's second touch lands on the surface the first one found: along the landing
-    profile its sustained force stays below 2 push + 1 N; without it (landing_force = 0) the
-    20 mm/s approach overshoots (measured 6.1 N / 7.6 N)."""
+    profile its sustained force stays below 2 push + 1 N; without it (landing_force = 0) and
+    without the torque-level limit the 20 mm/s approach overshoots (measured 6.1 N / 7.6 N);
+    the torque-level limit alone also holds it under the limit (the layers back each other up)."""
     kw = {"follower.perturbation.payload_kg": 0.0, "objects.0.stiffness": K}
-    on, off = _session(**kw), _session(**kw, **{"safety.landing_force": 0.0})
+    no_torque = {"safety.force_gain": 0.0, "safety.force_rate": 0.0, "safety.force_damping": 0.0}
+    on = _session(**kw, **no_torque)
+    off = _session(**kw, **no_torque, **{"safety.landing_force": 0.0})
+    torque_only = _session(**kw, **{"safety.landing_force": 0.0})
     limit = 2.0 * on["operator_push_peak_N"] + 1.0
     assert off["sustained_force_max_N"] > limit
     assert on["sustained_force_max_N"] < limit and on["healthy"], on["problems"]
+    assert torque_only["sustained_force_max_N"] < limit, torque_only["problems"]
+    assert _session(**kw)["healthy"]
 
 
 @pytest.mark.slow
@@ -294,3 +300,83 @@ def test_a_soft_object_under_heavy_noise_is_pressed_only_inside_a_registered_con
                     "follower.compensator.enabled": False})
     assert m["unhandled_contact_max_s"] <= 0.1 and m["false_contact_max_s"] <= 0.3
     assert m["contacts_n"] <= 4 and m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0
+
+
+# ------------------------------------------------------------------ the torque-level force limit
+
+
+def test_torque_level_force_limit_law():
+    """One tick of blocks.reference.force_limit_torque against its docstring's law, by hand:
+    over the limit (P, damper, integral), pressing below it (the integral unwinds), lifted off
+    (the integral holds back, decaying over 1 s), and the PID integral held while it acts."""
+    from teleadapt.blocks.reference import force_limit_torque
+    from teleadapt.blocks.selection import selection_params
+
+    sp = selection_params(max_force=12.0, force_gain=1.5, force_rate=20.0, force_damping=800.0)
+    dt = 1e-3
+    normal = np.array([-1.0, 0.0, 0.0])  # the object's inward normal is -x
+    has = np.array([True, False, False])
+    J = np.array([[0.2, -0.1, 0.05], [0.3, 0.4, 0.0], [0.0, 0.1, 0.6]])
+    rob = np.zeros((3, 14))
+    rob[:, 12] = 5.0 / 0.97  # the reference layer's limit; the torque layer holds 0.97 of it: 5 N
+    e = np.array([0.01, -0.02, 0.03])
+    push = np.zeros(3)
+
+    rob[0, 10] = 0.6  # where the touch began
+    onset_out = 0.6 + sp.exit_margin  # exit_margin outside it (the inward normal is -x)
+
+    def tick(F_n, v_n, x=0.6):
+        tau, ei = np.array([1.0, 2.0, 3.0]), np.array([0.5, 0.5, 0.5])
+        F = np.array([-F_n, 7.0, 9.0])  # large forces on the axes without an object: ignored
+        X = np.array([x, 0.0, 0.0])
+        Xd = np.array([-v_n, 1.0, 1.0])
+        acted = force_limit_torque(sp, normal, has, F, X, Xd, rob, J, tau, ei, e, dt, push)
+        return acted, tau, ei
+
+    z0 = 0.0
+    acted, tau, ei = tick(8.0, 0.01)  # 3 N over, moving in at 10 mm/s
+    z1 = z0 + 20.0 * 3.0 * dt
+    p = z1 + 1.5 * 3.0 + 800.0 * 0.01
+    assert acted and rob[0, 13] == pytest.approx(z1) and push[0] == pytest.approx(p) and push[1] == push[2] == 0.0
+    np.testing.assert_allclose(tau, np.array([1.0, 2.0, 3.0]) - J[0] * (-1.0) * p)
+    np.testing.assert_allclose(ei, 0.5 - e * dt)
+    tick(20.0, -0.01)  # 15 N over, moving out: the integral takes at most max_force (12 N) times its rate
+    z2 = z1 + 20.0 * 12.0 * dt
+    assert rob[0, 13] == pytest.approx(z2) and push[0] == pytest.approx(z2 + 1.5 * 15.0)
+    tick(4.0, 0.01)  # pressing 1 N below the limit: no P or damper, the integral unwinds
+    z3 = z2 - 20.0 * 1.0 * dt
+    assert rob[0, 13] == pytest.approx(z3) and push[0] == pytest.approx(z3)
+    acted, tau, ei = tick(0.0, 0.0)  # lifted off: the integral holds back and decays
+    z4 = z3 * (1.0 - dt / 1.0)
+    assert acted and rob[0, 13] == pytest.approx(z4) and push[0] == pytest.approx(z4)
+    tick(0.0, 0.0, x=onset_out + 1e-4)  # withdrawn exit_margin from the onset point: lets go over 20 ms
+    z5 = z4 * (1.0 - dt / 0.02)
+    assert rob[0, 13] == pytest.approx(z5)
+    rob[0, 13] = 9e-4
+    acted, tau, ei = tick(0.0, 0.0)  # under 1 mN: zero, nothing acts
+    assert not acted and rob[0, 13] == 0.0
+    rob[0, 13] = 0.0
+    acted, tau, ei = tick(4.0, 0.05)  # below the limit with nothing held: nothing happens
+    assert not acted and push[0] == 0.0
+    np.testing.assert_array_equal(tau, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(ei, [0.5, 0.5, 0.5])
+
+
+@pytest.mark.slow
+def test_torque_level_limit_bounds_the_force_of_a_follower_that_does_not_track():
+    """A 10 kg tool without the follower's compensator runs 10-35 mm from its reference; the
+    reference-level layer alone held 68 N on 20 000 N/m and 12.2 N on 2000 N/m. With the
+    torque-level limit: below safety.max_force on 20 000 N/m (measured 6.0 N; the rest is the
+    first touch's impact at the follower's own 180 mm/s), and on 2000 N/m the steady sag is
+    held under twice the operator's peak push plus 1 N (measured 5.35 N against 5.39 N)."""
+    tool = {"follower.perturbation.payload_kg": 10.0, "follower.compensator.enabled": False}
+    no_torque = {"safety.force_gain": 0.0, "safety.force_rate": 0.0, "safety.force_damping": 0.0}
+    stiff = {"objects.0.stiffness": 20_000.0}
+    assert _session(**tool, **stiff, **no_torque)["sustained_force_max_N"] > 50.0
+    on = _session(**tool, **stiff)
+    assert on["sustained_force_max_N"] < 12.0 and on["unhandled_contact_max_s"] <= 0.1
+    soft = {"objects.0.stiffness": 2000.0}
+    off = _session(**tool, **soft, **no_torque)
+    assert off["sustained_force_max_N"] > 2.0 * off["operator_push_peak_N"] + 1.0
+    m = _session(**tool, **soft)
+    assert m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0 and m["healthy"], m["problems"]

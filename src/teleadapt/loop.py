@@ -52,7 +52,7 @@ from teleadapt.blocks.passivity import (
 )
 from teleadapt.blocks.operator import S_FSTAR, S_XH, OperatorParams, operator_force, operator_intent_step
 from teleadapt.blocks.reference import OUTPUTS as REFERENCE_OUTPUTS
-from teleadapt.blocks.reference import ReferenceParams, ReferenceState, reference_kernel
+from teleadapt.blocks.reference import ReferenceParams, ReferenceState, force_limit_torque, reference_kernel
 from teleadapt.blocks.sensor import SensorParams, SensorState, sensor_read
 from teleadapt.blocks.side import (
     SideParams,
@@ -123,6 +123,7 @@ VECTORS = (
     ("P_trace", "-", "trace of the WRLS covariance per axis (normalised coordinates)"),
     ("K_used", "N/m", "stiffness handed to the admittance model (NaN when not in admittance)"),
     ("B_used", "N s/m", "damping handed to the admittance model (NaN when not in admittance)"),
+    ("F_limit", "N", "push-back of the torque-level force limit along each object's inward normal (0: not acting)"),
 )
 
 #: scalar signals, in the order of ``LoopState.sc``
@@ -405,6 +406,8 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     r_est, r_eo, r_adm, r_bw, r_mode, r_surf, r_tr, r_pen = R.est, R.est_out, R.adm, R.bw, R.mode, R.surf, R.trusted, R.pen
     r_bon, r_bx, r_bt0, r_bT, r_pva = R.blend_active, R.blend_anchor, R.blend_t0, R.blend_T, R.pva
     r_rob, r_accf = R.rob, R.acc_f
+    F_lim = v[V.F_limit]
+    flim_on = r_sel_p.max_force < np.inf and r_sel_p.force_gain + r_sel_p.force_rate + r_sel_p.force_damping > 0.0
     X_r, Xd_r, Xdd_r, X_adm, r_sel = R.X_r, R.Xd_r, R.Xdd_r, R.X_adm, R.sel
     r_K, r_B, r_xe, r_gate, r_Ptr, r_Ku, r_Bu = R.K_hat, R.B_hat, R.xe_hat, R.gate, R.P_trace, R.K_used, R.B_used
     # the rest
@@ -457,8 +460,11 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                      f_e, f_ed, f_edd, f_ei, f_ffv, f_Phi, f_nnin)
         torque_kernel(f_nom, f_nnp, f_nns, f_nnin, f_Phi, f_uN, f_ffv, f_e, f_ed, f_ei, f_kp, f_kv, f_ki,
                       f_acc, f_qd, f_wk, f_M, f_h, f_J, F_em, f_tau)
-        # the follower port's passivity observer and controller (blocks/passivity), then the
-        # actuator's limit (issue 12; off by default)
+        # the force safety layer at the torque (issue 12, blocks/reference), the follower
+        # port's passivity observer and controller (blocks/passivity), then the actuator's
+        # limit (issue 12; off by default)
+        if flim_on:
+            force_limit_torque(r_sel_p, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J, f_tau, f_ei, f_e, dt, F_lim)
         sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_D_F, f_eout[0], f_tau, f_h, f_qd, f_M, dt)
         _saturate(f_tau, tmax_f)
         # 7. backward channel, then the inverse of eq. 9

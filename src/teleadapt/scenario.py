@@ -351,6 +351,9 @@ class Safety(_M):
     accel_jerk_max: float = Field(50.0, ge=0.0, le=1e9, description="rate limit on the mapped leader acceleration the free reference feeds forward, m/s^3 (0: off, the paper rule); an Omni joint stop is otherwise an acceleration step")
     landing_force: float = Field(1.0, ge=0.0, le=1e4, description="within approach_zone of a known surface the approach speed also falls so that the follower's overshoot into the trusted stiffness K^ stays near this, N (0: off, the paper rule): sqrt(v_t^2 + 2 landing_decel gap), v_t = landing_force / (K^ times the follower servo's stopping time, from its gains)")
     landing_decel: float = Field(0.5, gt=0.0, le=1e3, description="deceleration of that landing profile, m/s^2")
+    force_gain: float = Field(3.0, ge=0.0, le=100.0, description="torque-level force limit: beyond 0.97 of the limit above, the follower's torque no longer cancels the measured force's excess (eq. 30's J^T F^_e) but pushes back on it this many times (force_gain, force_rate and force_damping all 0: off, the paper rule); it holds where the follower does not track its reference")
+    force_rate: float = Field(100.0, ge=0.0, le=1e4, description="rate of that limit's integral on the excess, 1/s: it holds the force at the limit against a steady push (a tool's uncompensated weight)")
+    force_damping: float = Field(3000.0, ge=0.0, le=1e6, description="that limit's damper on the follower's speed into the object while the force is over the limit, N s/m: it takes an impact's energy out (a bounce otherwise comes back as a new impact)")
     follower_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each PUMA560 joint command, N m (0: none; one number or joints 1-3)")
     leader_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each Omni joint command, N m (0: none; one number or joints 1-3)")
 
@@ -419,7 +422,8 @@ PAPER_CONTACT_RULE: dict[str, dict] = {
                   "gate_min_force_range": 0.0, "residual_force_floor": 1.0},
     "selection": {"debounce": 1, "noise_k": 0.0, "noise_window": 1.0, "press_entry": False, "release_pull": False},
     "safety": {"max_force": 0.0, "push_factor": 0.0, "approach_speed_max": 0.0, "approach_zone": 0.0,
-               "accel_jerk_max": 0.0, "landing_force": 0.0},
+               "accel_jerk_max": 0.0, "landing_force": 0.0, "force_gain": 0.0, "force_rate": 0.0,
+               "force_damping": 0.0},
 }
 
 

@@ -179,7 +179,9 @@ def build(sc: Scenario) -> Built:
                            approach_speed_max=sc.safety.approach_speed_max if sc.safety.approach_speed_max > 0
                            else np.inf, approach_zone=sc.safety.approach_zone,
                            landing_force=sc.safety.landing_force, landing_decel=sc.safety.landing_decel,
-                           landing_time=servo_stop_time(sc.follower.gains.kp, sc.follower.gains.kv))
+                           landing_time=servo_stop_time(sc.follower.gains.kp, sc.follower.gains.kv),
+                           force_gain=sc.safety.force_gain, force_rate=sc.safety.force_rate,
+                           force_damping=sc.safety.force_damping)
     normal = np.zeros(3)
     has_object = np.zeros(3, np.bool_)
     for j in range(env.axis.shape[0]):

@@ -67,10 +67,26 @@ from teleadapt.blocks.filters import ButterworthParams, LimiterParams, butterwor
 from teleadapt.blocks.profiles import MIN_JERK_PEAK, min_jerk_rates
 from teleadapt.blocks.selection import ADMIT, EV_ENTER, EV_EXIT, EV_NONE, EV_TRUST, LEARN, SelectionParams, selection_update
 
-__all__ = ["ReferenceParams", "ReferenceState", "reference_state", "reference_step", "reference_kernel", "OUTPUTS"]
+__all__ = ["ReferenceParams", "ReferenceState", "reference_state", "reference_step", "reference_kernel", "OUTPUTS",
+           "force_limit_torque"]
 
 #: largest reading that a release by withdrawal or advance re-tares as drift, N
 _RETARE_MAX = 2.0
+
+#: time constant with which the torque-level limit's integral lets go once the follower no
+#: longer presses (the force below half the limit), s
+_FORCE_LIMIT_HOLD = 1.0
+#: ... and with which it lets go once the follower is exit_margin outside where the touch
+#: began (the hold is for a follower hovering at the surface its error pushes it into; in
+#: fig. 9 B's case it otherwise pushed the withdrawn follower 1.3 mm off its free path), s
+_FORCE_LIMIT_RELEASE = 0.02
+#: below this the integral is zero (the exponential decay would never end it), N
+_FORCE_LIMIT_ZERO = 1e-3
+
+#: the torque-level limit holds the force at this share of the reference layer's limit, so
+#: that its regulation error stays under that limit (the 100 ms mean overshot it by 0.04 N
+#: on 500 N/m with a 10 kg tool and no follower compensator)
+_FORCE_LIMIT_SHARE = 0.97
 
 #: output ports, in the order of the signal bus
 OUTPUTS = ("X_r", "Xd_r", "Xdd_r", "X_adm", "sel", "K_hat", "B_hat", "xe_hat", "gate", "P_trace", "K_used", "B_used")
@@ -119,8 +135,9 @@ class ReferenceState(NamedTuple):
     # issue 12 (selection module docstring): per axis [force average, its noise variance,
     # entry count, exit count, release back-off (m), safety back-off (m), last free reference
     # (m), variance samples, surface known, force at the onset (N, slow average), follower at the
-    # onset (m), slow force average (10 x noise_window samples, N)]
-    rob: np.ndarray = np.zeros((3, 12))
+    # onset (m), slow force average (10 x noise_window samples, N), this tick's force limit (N),
+    # the torque-level limit's integral (N)]
+    rob: np.ndarray = np.zeros((3, 14))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((4, 3))  # the sensor's tare (the loop passes the sensor's own)
 
@@ -130,7 +147,7 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
     z = np.zeros
     return ReferenceState(**{k: rows[k] for k in OUTPUTS}, est=est, est_out=est_out, adm=adm, bw=bw, mode=z(3),
                           surf=z(3), trusted=z((3, 2)), pen=z(3), blend_active=z(3), blend_anchor=z(3), blend_t0=z(3),
-                          blend_T=z(3), pva=z(3), rob=z((3, 12)), acc_f=z(3), tare=z((4, 3)))
+                          blend_T=z(3), pva=z(3), rob=z((3, 14)), acc_f=z(3), tare=z((4, 3)))
 
 
 @njit(cache=True, inline="always")
@@ -418,6 +435,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     fp = sp.push_factor * (fh_n if fh_n > 0.0 else 0.0) + sp.push_offset
                     if fp < fmax:
                         fmax = fp
+                rob[a, 12] = fmax
                 r = sp.safety_rate * (f_dec - fmax) / kg
                 r = vs if r > vs else (-vs if r < -vs else r)
                 rob[a, 5] += r * dt
@@ -441,3 +459,66 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
         P_trace[a] = est_out[a, OUT_TRACE]
         K_used[a] = trusted[a, 0] if new == ADMIT else np.nan
         B_used[a] = trusted[a, 1] if new == ADMIT else np.nan
+
+
+@njit(cache=True)
+def force_limit_torque(sp, normal, has_object, F_em, X_f, Xd_f, rob, J, tau, ei, e, dt, push):
+    """The force safety layer at the follower's torque (issue 12; selection module docstring).
+
+    The reference-level layer backs the reference off; it cannot bound the force when the
+    follower does not track its reference (a 10 kg tool without the follower's compensator
+    ran 10-35 mm from it and held 237 N on 50 000 N/m). Here, on every object axis, the
+    excess of the measured force over this tick's limit (``rob[a, 12]``, the reference
+    layer's ``min(max_force, push_factor F_h + push_offset)``) is no longer cancelled by the
+    ``J^T F^_e`` term of eq. 30 but pushed back against, with a damper on the follower's
+    speed into the object while over the limit (an impact's energy) and an integral that
+    holds a steady push (a tool's uncompensated weight) at the limit::
+
+        p = force_gain max(x, 0) + force_damping max(v, 0) [x > 0] + z
+        z' = force_rate min(x, max_force)        while pressing (F >= F_lim / 2)
+        z' = -z / 1 s                            otherwise, near the surface (it holds back
+                                                 the push a while, so that the follower comes
+                                                 back slowly)
+        z' = -z / 20 ms                          once the follower is exit_margin outside
+                                                 where the touch began
+        tau -= J^T n p,        x = F - F_lim,  z >= 0 (below 1 mN: 0)
+
+    with ``F_lim`` 0.97 of the reference layer's limit (its regulation error stays under it).
+
+    While it pushes, the PID's integral of eq. 29 is held (it would wind up against the
+    limit). Writes ``push`` (N, along each axis's inward normal) and returns whether it acted.
+    """
+    acted = False
+    for a in range(3):
+        push[a] = 0.0
+        if not has_object[a]:
+            continue
+        n = normal[a]
+        fl = _FORCE_LIMIT_SHARE * rob[a, 12]
+        fm = n * F_em[a]
+        ex = fm - fl
+        z = rob[a, 13]
+        if fm >= 0.5 * fl:
+            z += sp.force_rate * (ex if ex < sp.max_force else sp.max_force) * dt
+        elif n * (X_f[a] - rob[a, 10]) < -sp.exit_margin:
+            z -= z * dt / _FORCE_LIMIT_RELEASE  # withdrawn from where the touch began: let go
+        else:
+            z -= z * dt / _FORCE_LIMIT_HOLD
+        if z < _FORCE_LIMIT_ZERO:
+            z = 0.0
+        rob[a, 13] = z
+        p = z
+        if ex > 0.0:
+            p += sp.force_gain * ex
+            vn = n * Xd_f[a]
+            if vn > 0.0:
+                p += sp.force_damping * vn
+        if p > 0.0:
+            acted = True
+            push[a] = p
+            for i in range(3):
+                tau[i] -= J[a, i] * n * p
+    if acted:
+        for i in range(3):
+            ei[i] -= e[i] * dt
+    return acted

@@ -57,6 +57,12 @@ and comes back at the same law below it (never deeper than the mode's own refere
 It acts after the limiter, in free space too: no estimate or compensator failure holds
 more than ``max_force`` in steady state. With ``push_factor > 0`` the limit is also at most
 ``push_factor max(F_h, 0) + push_offset`` (the operator's present push along the normal).
+The reference layer cannot bound the force of a follower that does not track its reference
+(a heavy tool without the follower's compensator); a second layer acts at the follower's
+torque (``force_gain``, ``force_rate``, ``force_damping``,
+:func:`teleadapt.blocks.reference.force_limit_torque`): over 0.97 of that limit, eq. 30 no
+longer cancels the measured force's excess but pushes back on it, with a damper on the speed
+into the object and an integral that holds a steady push at the limit.
 
 ``approach_speed_max`` (finite): on an object axis that is free, the reference moves into
 the object no faster than this (the follower then lags the mapped leader): the impact
@@ -128,6 +134,9 @@ class SelectionParams(NamedTuple):
     landing_force: float = 0.0  # N, force overshoot allowed when landing on a known surface (0: off)
     landing_decel: float = 0.5  # m/s^2, deceleration of the landing profile
     landing_time: float = 0.0  # s, the follower's stopping distance per unit speed (its servo's peak error)
+    force_gain: float = 0.0  # torque-level force limit: the excess over the limit fed back this many times (0: off)
+    force_rate: float = 0.0  # 1/s, its integral's rate on the excess
+    force_damping: float = 0.0  # N s/m, its damper on the speed into the object while over the limit
 
 
 def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
@@ -139,7 +148,8 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
                      jerk_max: float = float("inf"), push_factor: float = 0.0, push_offset: float = 1.0,
                      approach_speed_max: float = float("inf"), approach_zone: float = 0.0,
                      landing_force: float = 0.0, landing_decel: float = 0.5,
-                     landing_time: float = 0.0) -> SelectionParams:
+                     landing_time: float = 0.0, force_gain: float = 0.0,
+                     force_rate: float = 0.0, force_damping: float = 0.0) -> SelectionParams:
     """Hysteresis thresholds of the selection matrix (N) and the learning-phase rate."""
     if not enter_force > 0:
         raise ValueError(f"selection.enter_force: must be > 0 N, got {enter_force}")
@@ -168,13 +178,17 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
     if landing_force > 0 and not landing_time > 0:
         raise ValueError(f"safety.landing_force = {landing_force} N needs the follower servo's stopping time "
                          f"landing_time > 0 s (teleadapt.sim.servo_stop_time), got {landing_time}")
+    if not (force_gain >= 0 and force_rate >= 0 and force_damping >= 0):
+        raise ValueError(f"safety.force_gain, safety.force_rate, safety.force_damping: must be >= 0, got "
+                         f"{force_gain}, {force_rate}, {force_damping}")
     robust = bool(debounce > 1 or noise_k > 0 or press_entry or release_pull)
     return SelectionParams(float(enter_force), float(leave_force), float(learn_rate), float(exit_margin),
                            float(transfer_speed), robust, float(debounce), float(noise_k), float(noise_window),
                            bool(press_entry), bool(release_pull), float(max_force), float(safety_rate),
                            float(safety_k_floor), float(safety_speed), float(jerk_max), float(push_factor),
                            float(push_offset), float(approach_speed_max), float(approach_zone), float(landing_force),
-                           float(landing_decel), float(landing_time))
+                           float(landing_decel), float(landing_time), float(force_gain), float(force_rate),
+                           float(force_damping))
 
 
 @njit(cache=True)
