@@ -1,12 +1,14 @@
 """Loop speed of the presets, old tree against new, in the same run (warm numba caches).
 
-    python benchmarks/bench_rule_speed.py OLD_TREE [NEW_TREE]
+    python benchmarks/bench_rule_speed.py OLD_TREE [NEW_TREE] [--name NAME]
 
 Written for the change of the default contact rule (docs/deviations.md, "Contact rule"): the
 presets now run the robust branch of the reference stage. Each tree runs in fresh subprocesses
 with ``PYTHONPATH=<tree>/src``; the first run of a tree warms its cache and is not counted; old
 and new alternate. Ticks/s: the loop's own wall time (``trace.meta['loop_wall_s']``), best of
-``REPEAT`` per preset. Results and new/old ratios: ``benchmarks/results/rule_speed.json``.
+``REPEAT`` per preset. Results and new/old ratios: ``benchmarks/results/rule_speed.json``
+(``--name NAME``: ``NAME.json``; ``force_limit_speed.json`` is the torque-level force limit's
+change, old tree f4a9202).
 """
 
 from __future__ import annotations
@@ -40,8 +42,14 @@ def _run(tree: Path) -> dict:
 
 
 def main() -> None:
-    old = Path(sys.argv[1]).resolve()
-    new = Path(sys.argv[2]).resolve() if len(sys.argv) > 2 else Path(__file__).resolve().parents[1]
+    args = sys.argv[1:]
+    name = "rule_speed"
+    if "--name" in args:
+        i = args.index("--name")
+        name = args[i + 1]
+        del args[i:i + 2]
+    old = Path(args[0]).resolve()
+    new = Path(args[1]).resolve() if len(args) > 1 else Path(__file__).resolve().parents[1]
     for tree in (old, new):
         _run(tree)  # warm the cache
     best = {"old": {}, "new": {}}
@@ -51,7 +59,7 @@ def main() -> None:
                 best[label][k] = max(best[label].get(k, 0.0), v)
     ratio = {k: best["new"][k] / best["old"][k] for k in best["new"]}
     res = {"old_tree": str(old), "new_tree": str(new), "repeat": REPEAT, "ticks_per_s": best, "new_over_old": ratio}
-    write_results("rule_speed", res)
+    write_results(name, res)
     for k in sorted(ratio):
         print(f"{k:28s} old {best['old'][k]:9.0f}  new {best['new'][k]:9.0f}  ratio {ratio[k]:.2f}")
 

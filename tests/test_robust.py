@@ -330,7 +330,8 @@ def test_torque_level_force_limit_law():
         F = np.array([-F_n, 7.0, 9.0])  # large forces on the axes without an object: ignored
         X = np.array([x, 0.0, 0.0])
         Xd = np.array([-v_n, 1.0, 1.0])
-        acted = force_limit_torque(sp, normal, has, F, X, Xd, rob, J, tau, ei, e, dt, push)
+        acted = force_limit_torque(sp.force_gain, sp.force_rate, sp.force_damping, sp.max_force, sp.exit_margin,
+                                   normal, has, F, X, Xd, rob, J, tau, ei, e, dt, push)
         return acted, tau, ei
 
     z0 = 0.0

@@ -408,6 +408,8 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     r_rob, r_accf = R.rob, R.acc_f
     F_lim = v[V.F_limit]
     flim_on = r_sel_p.max_force < np.inf and r_sel_p.force_gain + r_sel_p.force_rate + r_sel_p.force_damping > 0.0
+    fl_gain, fl_rate, fl_damp = r_sel_p.force_gain, r_sel_p.force_rate, r_sel_p.force_damping
+    fl_max, fl_margin = r_sel_p.max_force, r_sel_p.exit_margin
     X_r, Xd_r, Xdd_r, X_adm, r_sel = R.X_r, R.Xd_r, R.Xdd_r, R.X_adm, R.sel
     r_K, r_B, r_xe, r_gate, r_Ptr, r_Ku, r_Bu = R.K_hat, R.B_hat, R.xe_hat, R.gate, R.P_trace, R.K_used, R.B_used
     # the rest
@@ -464,7 +466,8 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         # port's passivity observer and controller (blocks/passivity), then the actuator's
         # limit (issue 12; off by default)
         if flim_on:
-            force_limit_torque(r_sel_p, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J, f_tau, f_ei, f_e, dt, F_lim)
+            force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J,
+                               f_tau, f_ei, f_e, dt, F_lim)
         sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_D_F, f_eout[0], f_tau, f_h, f_qd, f_M, dt)
         _saturate(f_tau, tmax_f)
         # 7. backward channel, then the inverse of eq. 9

@@ -462,7 +462,8 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
 
 
 @njit(cache=True)
-def force_limit_torque(sp, normal, has_object, F_em, X_f, Xd_f, rob, J, tau, ei, e, dt, push):
+def force_limit_torque(gain, rate, damping, max_force, exit_margin, normal, has_object, F_em, X_f, Xd_f, rob, J, tau,
+                       ei, e, dt, push):
     """The force safety layer at the follower's torque (issue 12; selection module docstring).
 
     The reference-level layer backs the reference off; it cannot bound the force when the
@@ -487,6 +488,11 @@ def force_limit_torque(sp, normal, has_object, F_em, X_f, Xd_f, rob, J, tau, ei,
 
     While it pushes, the PID's integral of eq. 29 is held (it would wind up against the
     limit). Writes ``push`` (N, along each axis's inward normal) and returns whether it acted.
+    ``gain, rate, damping, max_force, exit_margin``: the selection parameters ``force_gain``,
+    ``force_rate``, ``force_damping``, ``max_force``, ``exit_margin``, as scalars (measured,
+    benchmarks/results/force_limit_speed.json: the parameter tuple as the argument, 0.75-1.0 of
+    the loop's speed before the limit; inlined into the tick, 0.67-0.75; scalars, 1.12-1.62 in a
+    run where the old tree itself varied 21-30 k ticks/s).
     """
     acted = False
     for a in range(3):
@@ -499,8 +505,8 @@ def force_limit_torque(sp, normal, has_object, F_em, X_f, Xd_f, rob, J, tau, ei,
         ex = fm - fl
         z = rob[a, 13]
         if fm >= 0.5 * fl:
-            z += sp.force_rate * (ex if ex < sp.max_force else sp.max_force) * dt
-        elif n * (X_f[a] - rob[a, 10]) < -sp.exit_margin:
+            z += rate * (ex if ex < max_force else max_force) * dt
+        elif n * (X_f[a] - rob[a, 10]) < -exit_margin:
             z -= z * dt / _FORCE_LIMIT_RELEASE  # withdrawn from where the touch began: let go
         else:
             z -= z * dt / _FORCE_LIMIT_HOLD
@@ -509,10 +515,10 @@ def force_limit_torque(sp, normal, has_object, F_em, X_f, Xd_f, rob, J, tau, ei,
         rob[a, 13] = z
         p = z
         if ex > 0.0:
-            p += sp.force_gain * ex
+            p += gain * ex
             vn = n * Xd_f[a]
             if vn > 0.0:
-                p += sp.force_damping * vn
+                p += damping * vn
         if p > 0.0:
             acted = True
             push[a] = p
