@@ -18,7 +18,8 @@ from teleadapt.devices.runner import run_headless
 from teleadapt.scenario import load_scenario
 
 _KEYS = ("ticks", "late_ticks", "late_fraction", "worst_late_ms", "skipped_periods", "mean_tick_us", "p50_tick_us",
-         "p99_tick_us", "p999_tick_us", "max_tick_us", "p99_late_us", "p999_late_us", "priority")
+         "p99_tick_us", "p999_tick_us", "max_tick_us", "p99_late_us", "p999_late_us", "priority", "warm_tick",
+         "warm_ticks")
 
 
 def one(duration: float) -> dict:

@@ -53,7 +53,7 @@ def compiled_tick_us(sleep):
     n, ent, ex = 3000, [], []
     class Driver:
         k = 0
-        def between(self, pos):
+        def between(self, pos, phase=0):
             ent.append(time.perf_counter())
             self.k += 1
             if sleep:
@@ -61,7 +61,10 @@ def compiled_tick_us(sleep):
             ex.append(time.perf_counter())
             return 1 if self.k <= n else 0
     _rt.DRIVERS[7] = Driver()
-    _rt.rt_run(b.params, b.state, np.empty((n, N_REC)), 10, 0, 7, ep, _rt.est_state(), np.zeros((0, 3)))
+    args = (b.params, b.state, np.empty((n, N_REC)), 10, 0, 7, ep, _rt.est_state(), np.zeros((0, 3)))
+    if hasattr(_rt, "make_shadow"):  # newer trees: the warming tick's shadow state (never used here)
+        args += (_rt.make_shadow(b.state),)
+    _rt.rt_run(*args)
     return 1e6 * float(np.median((np.array(ent[1:]) - np.array(ex[:-1]))[100:]))
 extra = {"compiled_tick_us_no_wait": compiled_tick_us(False), "compiled_tick_us_sleep_0p8ms": compiled_tick_us(True)}
 keys = ("ticks", "late_fraction", "worst_late_ms", "mean_tick_us", "p50_tick_us", "p99_tick_us", "p999_tick_us",

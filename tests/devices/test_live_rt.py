@@ -46,6 +46,34 @@ def test_scripted_live_run_equals_the_batch_run_tick_for_tick(sc, batch):
     assert tr.meta["live"] is True and tr.meta["device"] == "scripted"
 
 
+def test_the_warming_tick_leaves_the_run_unchanged(sc, batch):
+    """At 1 kHz the runner runs a warming tick on a copy of the state before each deadline
+    (``warm_tick``); the ticks of the state itself stay those of ``teleadapt run``."""
+    res = run_headless(sc, "scripted", duration=1.5, priority=False)
+    assert res.timing["warm_tick"] is True and res.timing["ticks"] == 1500
+    assert res.timing["warm_ticks"] > 0  # on a loaded machine some are left out (no time before the deadline)
+    for name in batch.names():
+        np.testing.assert_array_equal(res.trace[name], batch[name][:1500], err_msg=name)
+    off = run_headless(sc, "scripted", duration=0.2, priority=False, warm_tick=False)
+    assert off.timing["warm_tick"] is False and off.timing["warm_ticks"] == 0
+
+
+def test_the_shadow_state_is_a_copy_of_the_same_type():
+    import numba
+
+    b = build(load_scenario("paper-ideal-object1"))
+    sh = _rt.make_shadow(b.state)
+    assert numba.typeof(sh.S2) == numba.typeof(b.state)
+    # every view of the bus in the state is the same view of the shadow's bus
+    assert np.shares_memory(sh.S2.leader.X, sh.S2.v) and not np.shares_memory(sh.S2.v, b.state.v)
+    b.state.v[:] = 7.0
+    b.state.tick[0] = 42
+    for s, d in zip(sh.src, sh.dst):
+        d[:] = s
+    assert np.all(sh.S2.v == 7.0) and sh.S2.tick[0] == 42 and np.all(sh.S2.leader.X == 7.0)
+    assert sum(a.size for a in sh.src) >= b.state.v.nbytes
+
+
 def test_headless_cli_writes_trace_metrics_and_timing(tmp_path):
     out = tmp_path / "live"
     r = CliRunner().invoke(app, ["live", "paper-ideal-object1", "--device", "scripted", "--duration", "0.5",
@@ -103,13 +131,13 @@ def test_force_estimate_on_the_simulated_omni(sc, batch):
     class Free:
         k = 0
 
-        def between(self, pos):
+        def between(self, pos, phase):
             self.k += 1
             return 1 if self.k <= n else 0
 
     _rt.DRIVERS[99] = Free()
     rec = np.full((n, N_REC), np.nan)
-    _rt.rt_run(b.params, b.state, rec, 1, 0, 99, ep, _rt.est_state(), log)
+    _rt.rt_run(b.params, b.state, rec, 1, 0, 99, ep, _rt.est_state(), log, _rt.make_shadow(b.state))
     F = batch["F_h"]
     err = log[10:] - F[10:]  # after the differences have two samples
     rms = np.sqrt(np.mean(np.sum(err**2, axis=1)))

@@ -38,8 +38,8 @@ warnings.filterwarnings("ignore", category=NumbaWarning, module=__name__)
 DRIVERS: dict = {}
 
 
-def _between(slot, rec_pos):
-    return DRIVERS[slot].between(rec_pos)
+def _between(slot, rec_pos, phase):
+    return DRIVERS[slot].between(rec_pos, phase)
 
 
 class EstParams(NamedTuple):
@@ -71,6 +71,46 @@ class EstState(NamedTuple):
     M: np.ndarray  # (3, 3)
     h: np.ndarray  # (3,)
     wk: dh.Work
+
+
+def make_shadow(S) -> Shadow:
+    """A :class:`Shadow` of the loop state ``S`` (same numba type, its own memory)."""
+    import numba
+    from numba.typed import List
+
+    from teleadapt.loop import N_REC
+
+    roots: dict = {}
+
+    def root_of(a):
+        while isinstance(a.base, np.ndarray):
+            a = a.base
+        return a
+
+    def clone(x):
+        if isinstance(x, np.ndarray):
+            r = root_of(x)
+            if id(r) not in roots:
+                roots[id(r)] = (r, np.ascontiguousarray(r).copy())
+            r, r2 = roots[id(r)]
+            if not r.flags.c_contiguous:
+                return x.copy()
+            y = np.ndarray(x.shape, x.dtype, buffer=r2, offset=x.ctypes.data - r.ctypes.data, strides=x.strides)
+            y.flags.writeable = x.flags.writeable
+            return y
+        if isinstance(x, tuple) and hasattr(x, "_fields"):
+            return type(x)(*(clone(f) for f in x))
+        return x
+
+    S2 = clone(S)
+    if numba.typeof(S2) != numba.typeof(S):  # would compile a second tick: never expected
+        raise TypeError("the shadow state's numba type differs from the state's")
+    src, dst = List.empty_list(numba.types.uint8[::1]), List.empty_list(numba.types.uint8[::1])
+    for r, r2 in roots.values():
+        if r.size and r.flags.c_contiguous:
+            src.append(r.reshape(-1).view(np.uint8))
+            dst.append(r2.reshape(-1).view(np.uint8))
+    return Shadow(S2=S2, src=src, dst=dst, rec0=np.zeros((0, N_REC)))
 
 
 def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
@@ -131,15 +171,37 @@ def leader_measure(ep, es, q, qd, qdd, tau, out):
     es.n[0] += 1
 
 
+class Shadow(NamedTuple):
+    """A copy of the loop's state that a *warming tick* advances just before each deadline.
+
+    ``S2`` has the state's structure (every view of the bus a view of its own bus); ``src`` and
+    ``dst`` are the raw bytes of the state's memory blocks and of their copies, so one copy
+    loop brings ``S2`` to the state of the moment. The warming tick runs the tick's code on it:
+    after a sleep (or the driver's Python) the tick's instructions and the parameters' data are
+    back in the core's caches when the real tick starts. The state itself is only read.
+    """
+
+    S2: object
+    src: object  # numba.typed.List of uint8 arrays: the state's memory blocks
+    dst: object  # ... the shadow's
+    rec0: np.ndarray  # (0, N_REC): the warming tick records nothing
+
+
 @njit(cache=True, nogil=True)
-def rt_run(P, S, rec, rec_every, rec_pos, slot, ep, es, log):
+def rt_run(P, S, rec, rec_every, rec_pos, slot, ep, es, log, sh):
     """Ticks, one per call of the driver's ``between``, until it returns 0 or the run diverges.
 
-    Before each tick: ``DRIVERS[slot].between(rec_pos)`` (Python: output, wait, input); then,
-    with ``ep.on``, the leader measurement and force estimate into ``S.ext_fh``
-    (logged into ``log[tick]`` while it has rows); then one tick of the batch loop.
+    Before each tick: ``DRIVERS[slot].between(rec_pos, 0)`` (Python: output, wait, input).
+    Where it returns 2 the driver wants a warming tick: the shadow ``sh`` (:class:`Shadow`) is
+    set to the state and advanced one tick, then ``between(rec_pos, 1)`` finishes the wait and
+    reads the device. Then, with ``ep.on``, the leader measurement and force estimate into
+    ``S.ext_fh`` (logged into ``log[tick]`` while it has rows); then one tick of the batch loop.
     Returns the next free record row.
     """
+    S2 = sh.S2
+    src = sh.src
+    dst = sh.dst
+    rec0 = sh.rec0
     L = S.leader
     # a typed 1, not the literal: ``advance(..., 1, ...)`` made numba compile a second
     # specialisation of the whole tick for ``Literal[int](1)``; with the typed 1 this reuses the
@@ -147,9 +209,17 @@ def rt_run(P, S, rec, rec_every, rec_pos, slot, ep, es, log):
     one = np.int64(1)
     while True:
         with objmode(go="int64"):
-            go = _between(slot, rec_pos)
+            go = _between(slot, rec_pos, 0)
         if go <= 0:
             break
+        if go == 2:
+            for i in range(len(src)):
+                dst[i][:] = src[i]
+            advance(P, S2, rec0, one, rec_every, 0)
+            with objmode(go="int64"):
+                go = _between(slot, rec_pos, 1)
+            if go <= 0:
+                break
         if ep.on:
             leader_measure(ep, es, L.q, L.qd, L.qdd, L.tau, S.ext_fh)
         k = S.tick[0]

@@ -140,17 +140,18 @@ def prepare_device_params(P, device: Device):
 
 
 class _NoTicks:
-    def between(self, rec_pos):
+    def between(self, rec_pos, phase):
         return 0
 
 
-def warm_up(P, S, rec, rec_every, ep, es, log) -> float:
+def warm_up(P, S, rec, rec_every, ep, es, log, shadow=None) -> float:
     """Compile or load the compiled loop without running a tick; returns the seconds it took."""
     t0 = time.perf_counter()
     slot = next(_SLOTS)
     _rt.DRIVERS[slot] = _NoTicks()
     try:
-        _rt.rt_run(P, S, rec[:0], rec_every, 0, slot, ep, es, log[:0])
+        _rt.rt_run(P, S, rec[:0], rec_every, 0, slot, ep, es, log[:0],
+                   shadow if shadow is not None else _rt.make_shadow(S))
     finally:
         _rt.DRIVERS.pop(slot, None)
     return time.perf_counter() - t0
@@ -175,6 +176,10 @@ class RealtimeRunner:
         Snapshots published per second for the page.
     spin_s : float
         How long before a deadline the thread stops sleeping and spins, s.
+    warm_tick : bool
+        On waking (``spin_s`` before the deadline) run the tick once on a copy of the state
+        (:class:`teleadapt.devices._rt.Shadow`), so that the real tick finds its code and data
+        in the caches; the state itself is not touched (docs/live.md, measured).
     priority : bool
         Try to raise the thread's scheduling priority.
     timing_capacity : int
@@ -187,7 +192,7 @@ class RealtimeRunner:
     def __init__(self, params, state, device: Device, *, period: float | None = None, n_ticks: int | None = None,
                  rec=None, rec_every: int = 1, built=None, estimator=None, snapshot_hz: float = 30.0,
                  spin_s: float = 3e-4, priority: bool = True, timing_capacity: int = 600_000, fh_log=None,
-                 segment=None):
+                 segment=None, warm_tick: bool = True):
         self.P = params
         self.S = state
         self.device = device
@@ -208,6 +213,9 @@ class RealtimeRunner:
         self.fh_log = fh_log if fh_log is not None else np.zeros((0, 3))
         self.snapshot_every = max(1, int(round(1.0 / (snapshot_hz * self.period))))
         self.spin_s = float(spin_s)
+        self.warm_tick = bool(warm_tick)
+        self.shadow = _rt.make_shadow(state)
+        self.warm_ticks = 0
         self.priority = bool(priority)
         self.priority_got = "not raised"
         self.times = TickTimes(timing_capacity if self.n_ticks is None else min(timing_capacity, self.n_ticks))
@@ -276,7 +284,7 @@ class RealtimeRunner:
         try:
             if self.priority:
                 self.priority_got = raise_priority()
-            warm_up(self.P, self.S, self.rec, self.rec_every, self.ep, self.es, self.fh_log)
+            warm_up(self.P, self.S, self.rec, self.rec_every, self.ep, self.es, self.fh_log, self.shadow)
             self.device.set_period(self.period)
             self.device.open(self.P, self.S, self.built)
             sys.setswitchinterval(1e-4)  # another thread holding the GIL gives it back within 0.1 ms
@@ -290,7 +298,7 @@ class RealtimeRunner:
                     self.rec, self.rec_pos, self._seg_left = self.segment(self.rec_pos)
                 self._end_segment = False
                 self.rec_pos = _rt.rt_run(self.P, self.S, self.rec, self.rec_every, self.rec_pos, self._slot,
-                                          self.ep, self.es, self.fh_log)
+                                          self.ep, self.es, self.fh_log, self.shadow)
                 if self.reason is not None or self.S.flags[0]:
                     break
             if self.S.flags[0] and self.reason is None:
@@ -340,8 +348,11 @@ class RealtimeRunner:
         self.snapshot = Snapshot(tick=int(S.tick[0]), wall=time.perf_counter(), v=S.v.copy(), sc=S.sc.copy(),
                                  ext_xh=S.ext_xh.copy(), failed=bool(S.flags[0]))
 
-    def between(self, rec_pos: int) -> int:
-        """Called from the compiled loop before every tick: 1 to run it, 0 to return."""
+    def between(self, rec_pos: int, phase: int = 0) -> int:
+        """Called from the compiled loop before every tick: 1 to run it, 0 to return; 2 (phase 0,
+        ``warm_tick``) to run the warming tick first and call again with phase 1."""
+        if phase == 1:
+            return self._wake_and_read()
         now = time.perf_counter()
         if self._k > 0 and self._t_wake > 0:
             self._finish_tick(now)
@@ -367,10 +378,16 @@ class RealtimeRunner:
             if self._stop.is_set():
                 self.reason = self.reason or "stopped"
                 return 0
-        d = self._deadline
-        rest = d - time.perf_counter() - self.spin_s
+        rest = self._deadline - time.perf_counter() - self.spin_s
         if rest > 0:
             time.sleep(rest)
+        if self.warm_tick and self._deadline - time.perf_counter() > 0.5 * self.spin_s:
+            self.warm_ticks += 1
+            return 2  # time for the warming tick (not when behind: it would delay the tick)
+        return self._wake_and_read()
+
+    def _wake_and_read(self) -> int:
+        d = self._deadline
         while time.perf_counter() < d:
             pass
         wake = time.perf_counter()
@@ -409,7 +426,8 @@ class RealtimeRunner:
     def summary(self) -> dict:
         out = timing_summary(self.times, self.period)
         out.update({"priority": self.priority_got, "stop_reason": self.reason, "device": self.device.info(),
-                    "spin_s": self.spin_s,
+                    "spin_s": self.spin_s, "warm_tick": self.warm_tick,
+                    "warm_ticks": self.warm_ticks,
                     "wall_s": (self.t_end if math.isfinite(self.t_end) else time.perf_counter()) - self.t_start})
         return out
 
@@ -465,12 +483,14 @@ def write_timing_figure(timing: dict, path: Path):
 
 
 def run_headless(sc, device="scripted", *, duration: float | None = None, out=None, period: float | None = None,
-                 priority: bool = True, device_options: dict | None = None, progress=None) -> LiveResult:
+                 priority: bool = True, device_options: dict | None = None, progress=None,
+                 warm_tick: bool = True) -> LiveResult:
     """Run a scenario live without a page; write ``trace.npz``, ``metrics.json``,
     ``timing.json``, ``timing.png`` and ``scenario.toml`` into ``out`` (staged, swapped in whole).
 
     ``duration`` defaults to the scenario's; ``period`` to its ``dt`` (a period other than
-    ``dt`` runs the loop faster or slower than real time).
+    ``dt`` runs the loop faster or slower than real time); ``warm_tick``: see
+    :class:`RealtimeRunner`.
     """
     from teleadapt import __version__
     from teleadapt.metrics import compute_metrics
@@ -486,7 +506,7 @@ def run_headless(sc, device="scripted", *, duration: float | None = None, out=No
     P = prepare_device_params(b.params, dev)
     ep = _rt.est_params(P.leader.nominal, P.dt, on=dev.kind == "leader", derive_qd=True, write_meas=True)
     runner = RealtimeRunner(P, b.state, dev, period=period, n_ticks=n_ticks, rec=rec, rec_every=every, built=b,
-                            estimator=(ep, _rt.est_state()), priority=priority)
+                            estimator=(ep, _rt.est_state()), priority=priority, warm_tick=warm_tick)
     runner.run()  # compiles or loads the kernel before its clock starts
     if runner.error is not None and not isinstance(runner.error, DeviceError):
         raise runner.error
