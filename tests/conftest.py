@@ -52,6 +52,8 @@ def rng():
 
 def pytest_sessionfinish(session, exitstatus):
     """Fail loudly when nothing ran (everything skipped or deselected counts as a failure)."""
+    if hasattr(session.config, "workerinput"):  # a pytest-xdist worker: the controller counts for all
+        return
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
     if reporter is None:
         return
