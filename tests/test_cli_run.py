@@ -110,7 +110,8 @@ def test_run_table_lists_metrics_and_files(tmp_path):
     assert res.exit_code == 0, res.output
     text = _flat(res.output)
     assert "position_error_free_rms_m" in text and "finite" in text
-    assert "trace.npz" in text and "metrics.json" in text
+    packed = "".join(res.output.split())  # rich may break a long path inside a file name ("trace. npz")
+    assert "trace.npz" in packed and "metrics.json" in packed
 
 
 def test_run_a_user_file(tmp_path):
