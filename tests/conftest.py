@@ -6,9 +6,8 @@
   2-core CI machine (``teleadapt._threads``). A hang in native code holds the GIL, where
   pytest-timeout's timer cannot run: ``faulthandler_timeout`` (pyproject) dumps every
   thread's stack from C and ends the run instead.
-* The loop's kernels compile once per session, in the background (``tests/_warm_kernels.py``),
-  while the tests that do not need them run first (``LOOP_FREE``, then the longest files,
-  so that two workers finish together); a test of any other file waits for the compile.
+* Two pytest-xdist workers (``pyproject.toml``): one group per test file, the real-time
+  loop's files one group, the longest groups first.
 * Progress that survives a killed run: a test (or its setup) that takes more than
   ``SLOW_S`` seconds writes its time and the session's elapsed time next to its dot, so a CI
   log cut off by the job's time limit still says where the time went.
@@ -19,10 +18,7 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import fcntl  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -39,15 +35,16 @@ _T0 = time.monotonic()
 
 _config = None
 
-#: test files that never run the compiled loop: they go first, beside the background compile
-LOOP_FREE = ("tests/blocks/", "tests/robots/", "tests/test_kernel_cache.py", "tests/test_ci_guards.py",
-             "tests/test_scenario.py", "tests/test_metrics_steady.py")
-#: the longest of the others (measured), started first so that the workers end together
-LONGEST = ("tests/test_loop.py", "tests/viz/test_live_browser.py", "tests/test_reproduce.py", "tests/test_sweep.py",
-           "tests/devices/test_live_rt.py", "tests/test_fuzz.py")
-_WARM_ENV = "TELEADAPT_TEST_KERNEL_LOCK"
-_warm_proc = None
-_kernels_ready = False
+#: the files that run the real-time loop (devices/_rt.py): one xdist group, so that the loop is
+#: compiled once, in the worker that compiled the batch loop it contains (a kernel loaded from
+#: numba's cache cannot be linked into a new one: compiling ``rt_run`` in another process
+#: compiles the whole tick again, measured 210-220 s per worker in CI)
+REALTIME = ("tests/devices/", "tests/viz/test_live.py", "tests/viz/test_live_browser.py",
+            "tests/viz/test_serve_edges.py", "tests/test_channel.py")
+#: the longest groups (measured in CI), sent to the workers first (longest first: the two
+#: workers end together); every other file follows in collection order
+LONGEST = ("realtime", "tests/test_loop.py", "tests/test_reproduce.py", "tests/test_sweep.py",
+           "tests/test_kernel_cache.py", "tests/test_fuzz.py")
 
 
 def _relpath(item) -> str:
@@ -57,50 +54,23 @@ def _relpath(item) -> str:
         return str(item.path)
 
 
-def _loop_free(rel: str) -> bool:
-    return rel.startswith(LOOP_FREE)
+def _group(item) -> str:
+    rel = _relpath(item)
+    return "realtime" if rel.startswith(REALTIME) else rel
 
 
 @pytest.hookimpl(tryfirst=True)
-def pytest_sessionstart(session):
-    """Start compiling the loop's kernels in the background (once: the xdist controller or the
-    only process), holding an exclusive lock on a file its children inherit the path of."""
-    global _warm_proc
-    if hasattr(session.config, "workerinput") or os.environ.get(_WARM_ENV) or session.config.option.collectonly:
-        return
-    fd, path = tempfile.mkstemp(prefix="teleadapt-kernels-", suffix=".lock")
-    fcntl.flock(fd, fcntl.LOCK_EX)
-    log = open(path + ".log", "w")
-    _warm_proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("_warm_kernels.py"))],
-                                  pass_fds=(fd,), stdout=log, stderr=subprocess.STDOUT)
-    os.close(fd)  # the child holds the lock until it exits
-    log.close()
-    os.environ[_WARM_ENV] = path
-
-
 def pytest_collection_modifyitems(session, config, items):
+    """Each file one pytest-xdist group (``--dist loadgroup``: its module fixtures run once),
+    the real-time files one group together; the longest groups first (``pyproject.toml``
+    turns xdist's reordering by test count off)."""
     def key(item):
-        rel = _relpath(item)
-        if _loop_free(rel):
-            return 0
-        return 1 + (LONGEST.index(rel) if rel in LONGEST else len(LONGEST))
+        g = _group(item)
+        return LONGEST.index(g) if g in LONGEST else len(LONGEST)
 
-    items.sort(key=key)  # stable: the order within a file is kept
-
-
-@pytest.hookimpl(tryfirst=True)
-def pytest_runtest_setup(item):
-    """A test of a file that runs the loop waits (before any of its fixtures) until the
-    background compile is done; counted in that test's setup time."""
-    global _kernels_ready
-    path = os.environ.get(_WARM_ENV)
-    if not _kernels_ready and path and not _loop_free(_relpath(item)):
-        try:
-            with open(path) as f:
-                fcntl.flock(f, fcntl.LOCK_SH)  # blocks while the compile holds it
-        except OSError:
-            pass
-        _kernels_ready = True
+    items.sort(key=key)  # stable: the order within a group is kept
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(name=Path(_group(item)).stem))
 
 
 def pytest_configure(config):
@@ -123,21 +93,8 @@ def rng():
 
 def pytest_sessionfinish(session, exitstatus):
     """Fail loudly when nothing ran (everything skipped or deselected counts as a failure)."""
-    if _warm_proc is not None:
-        if _warm_proc.poll() is None:
-            _warm_proc.kill()
-        _warm_proc.wait()
-        path = os.environ.pop(_WARM_ENV, None)
-        if path:
-            for p in (path, path + ".log"):
-                try:
-                    if p.endswith(".log") and _warm_proc.returncode not in (0, -9):
-                        sys.stderr.write("background kernel compile failed:\n" + Path(p).read_text()[-3000:])
-                    os.unlink(p)
-                except OSError:
-                    pass
-    if hasattr(session.config, "workerinput"):  # a pytest-xdist worker: the controller counts for all
-        return
+    if hasattr(session.config, "workerinput") or session.config.option.collectonly:
+        return  # a pytest-xdist worker (the controller counts for all), or nothing was to run
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
     if reporter is None:
         return

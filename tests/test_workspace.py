@@ -54,8 +54,11 @@ def test_inverse_undoes_forward(s, t, d, pts):
     np.testing.assert_allclose(m.forward(m.inverse(X)), X, rtol=0, atol=10 * tol)
     np.testing.assert_allclose(m.inverse_rate(m.forward_rate(X)), X, rtol=0, atol=tol)
     np.testing.assert_allclose(m.forward_rate(m.inverse_rate(X)), X, rtol=0, atol=10 * tol)
-    # one point at a time gives the same as the batch
-    np.testing.assert_allclose(m.forward(X[0]), m.forward(X)[0], rtol=1e-15, atol=1e-15)
+    # one point at a time gives the same as the batch, to the round-off of the largest term: the
+    # two paths may add the same products in another order (measured in CI: 1.3e-15 on a
+    # component of 0.099 beside one of 19)
+    Y = m.forward(X)
+    np.testing.assert_allclose(m.forward(X[0]), Y[0], rtol=0, atol=8 * np.finfo(float).eps * (1.0 + np.abs(Y).max()))
 
 
 @settings(max_examples=100, deadline=None)
