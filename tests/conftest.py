@@ -6,8 +6,7 @@
   2-core CI machine (``teleadapt._threads``). A hang in native code holds the GIL, where
   pytest-timeout's timer cannot run: ``faulthandler_timeout`` (pyproject) dumps every
   thread's stack from C and ends the run instead.
-* Two pytest-xdist workers (``pyproject.toml``): one group per test file, the real-time
-  loop's files one group, the longest groups first.
+* Two pytest-xdist workers, one test file on one worker (``pyproject.toml``).
 * Progress that survives a killed run: a test (or its setup) that takes more than
   ``SLOW_S`` seconds writes its time and the session's elapsed time next to its dot, so a CI
   log cut off by the job's time limit still says where the time went.
@@ -18,9 +17,7 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import sys  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -34,43 +31,6 @@ _T0 = time.monotonic()
 
 
 _config = None
-
-#: the files that run the real-time loop (devices/_rt.py): one xdist group, so that the loop is
-#: compiled once, in the worker that compiled the batch loop it contains (a kernel loaded from
-#: numba's cache cannot be linked into a new one: compiling ``rt_run`` in another process
-#: compiles the whole tick again, measured 210-220 s per worker in CI)
-REALTIME = ("tests/devices/", "tests/viz/test_live.py", "tests/viz/test_live_browser.py",
-            "tests/viz/test_serve_edges.py", "tests/test_channel.py")
-#: the longest groups (measured in CI), sent to the workers first (longest first: the two
-#: workers end together); every other file follows in collection order
-LONGEST = ("realtime", "tests/test_loop.py", "tests/test_reproduce.py", "tests/test_sweep.py",
-           "tests/test_kernel_cache.py", "tests/test_fuzz.py")
-
-
-def _relpath(item) -> str:
-    try:
-        return Path(item.path).resolve().relative_to(Path(__file__).resolve().parents[1]).as_posix()
-    except ValueError:
-        return str(item.path)
-
-
-def _group(item) -> str:
-    rel = _relpath(item)
-    return "realtime" if rel.startswith(REALTIME) else rel
-
-
-@pytest.hookimpl(tryfirst=True)
-def pytest_collection_modifyitems(session, config, items):
-    """Each file one pytest-xdist group (``--dist loadgroup``: its module fixtures run once),
-    the real-time files one group together; the longest groups first (``pyproject.toml``
-    turns xdist's reordering by test count off)."""
-    def key(item):
-        g = _group(item)
-        return LONGEST.index(g) if g in LONGEST else len(LONGEST)
-
-    items.sort(key=key)  # stable: the order within a group is kept
-    for item in items:
-        item.add_marker(pytest.mark.xdist_group(name=Path(_group(item)).stem))
 
 
 def pytest_configure(config):
