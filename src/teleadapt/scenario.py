@@ -276,11 +276,13 @@ class Sensor(_M):
 class Estimator(_M):
     """WRLS of eq. 42-48 (paper: P(0) = 10000, theta(0) = 0, lambda = 0.90)."""
 
-    forgetting: float = Field(0.90, gt=0.0, le=1.0, description="forgetting factor lambda of eq. 45-48 (sec. 5: 0.90)")
-    p0: float = Field(1.0e4, gt=0.0, le=1e12, description="initial covariance P(0) (sec. 5: 10000), normalised coordinates")
+    forgetting: float = Field(1.0, gt=0.0, le=1.0, description="forgetting factor lambda of eq. 45-48 (sec. 5 and the paper rule: 0.90; the robust rule: 1, with the offset a random walk, offset_memory)")
+    p0: float = Field(1.0e8, gt=0.0, le=1e12, description="initial covariance P(0), normalised coordinates (sec. 5 and the paper rule: 10000; with forgetting = 1 the prior never fades, and 10000 shrinks K^ toward 0 with a standard deviation of 10 000 N/m: a 50 000 N/m object read 4 800 N/m)")
     position_scale: float = Field(0.01, gt=0.0, le=10.0, description="regressor scale of the penetration, m")
     velocity_scale: float = Field(0.1, gt=0.0, le=100.0, description="regressor scale of the velocity, m/s")
-    force_threshold: float = Field(0.2, ge=0.0, le=100.0, description="freeze below this |force|, N")
+    force_threshold: float = Field(0.0, ge=0.0, le=100.0, description="freeze below this |force|, N (paper rule: 0.2; the robust rule chooses samples by position instead, update_inside)")
+    offset_memory: float = Field(1.0, ge=0.0, le=1e4, description="the offset of the force model as a random walk with about this memory, s: a drifting force reading moves the offset, not K^ (0: off, the paper rule)")
+    update_inside: bool = Field(True, description="update only while the axis is in contact, the follower at or inside the surface (its last position before the force read as a touch, or the estimated surface once gate_min_updates updates ran) and the estimate predicting a push there; off, the paper rule: every sample with |force| >= force_threshold")
     p_max: float = Field(1.0, gt=0.0, description="covariance trace bound (paper rule: 10)")
     gate_min_updates: int = Field(50, ge=1, description="updates since the contact onset before the gate may open")
     gate_min_range: float = Field(3.0e-4, ge=0.0, le=1.0, description="penetration range needed before the gate opens, m")
@@ -418,7 +420,7 @@ class Guard(_M):
 #: issue 12 made the robust rule the default (docs/deviations.md, "Contact rule")
 PAPER_CONTACT_RULE: dict[str, dict] = {
     "sensor": {"tare": "none", "tare_still_speed": 1.0e-3},
-    "estimator": {"p_max": 10.0, "gate_max_residual": 0.02, "gate_close_residual": 0.1, "gate_relaxed_k_std": 0.0,
+    "estimator": {"forgetting": 0.90, "p0": 1.0e4, "force_threshold": 0.2, "offset_memory": 0.0, "update_inside": False, "p_max": 10.0, "gate_max_residual": 0.02, "gate_close_residual": 0.1, "gate_relaxed_k_std": 0.0,
                   "gate_min_force_range": 0.0, "residual_force_floor": 1.0},
     "selection": {"debounce": 1, "noise_k": 0.0, "noise_window": 1.0, "press_entry": False, "release_pull": False},
     "safety": {"max_force": 0.0, "push_factor": 0.0, "approach_speed_max": 0.0, "approach_zone": 0.0,

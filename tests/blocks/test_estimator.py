@@ -194,6 +194,67 @@ def test_recursion_with_scaled_regressor_origin_and_prior():
     np.testing.assert_allclose(res[-1, 6:9], theta * [1 / l, 1 / v, 1.0], rtol=1e-8)
 
 
+@pytest.mark.parametrize("N", [1, 3, 40])
+def test_offset_walk_equals_least_squares_with_a_moving_offset(N):
+    """Guard (d) with lambda = 1 is the MAP estimate of K, B constant and c a random walk of
+    variance q per sample: the recursion's last theta equals the batch solution over
+    [K, B, c_0 .. c_N-1] of  sum (f_i - K x_i - B x'_i - c_i)^2 + sum (c_i - c_i-1)^2 / q
+    + the prior on [K, B, c_0]."""
+    rng = np.random.default_rng(11 + N)
+    q, p0 = 0.05, 1e4
+    p = wrls(forgetting=1.0, position_scale=1.0, velocity_scale=1.0, offset_walk=q, **GUARDS_OFF)
+    x, xd = rng.standard_normal(N), rng.standard_normal(N)
+    c = 0.7 + np.cumsum(np.sqrt(q) * rng.standard_normal(N))
+    f = 3.0 * x - 1.5 * xd + c + 0.3 * rng.standard_normal(N)
+    st = estimator_state(p, x0=0.0)
+    res = estimate(p, x, xd, f, st=st)
+    A = np.zeros((N + N - 1 + 3, N + 2))  # unknowns K, B, c_0..c_N-1; rows: data, walk, prior
+    y = np.zeros(A.shape[0])
+    for i in range(N):
+        A[i, 0], A[i, 1], A[i, 2 + i], y[i] = x[i], xd[i], 1.0, f[i]
+    for i in range(1, N):
+        r = N + i - 1
+        A[r, 2 + i], A[r, 1 + i] = 1.0 / np.sqrt(q), -1.0 / np.sqrt(q)
+    for j, col in enumerate((0, 1, 2)):
+        A[2 * N - 1 + j, col] = 1.0 / np.sqrt(p0)
+    sol = np.linalg.lstsq(A, y, rcond=None)[0]
+    np.testing.assert_allclose(res[-1, 6:9], [sol[0], sol[1], sol[-1]], rtol=1e-7, atol=1e-8)
+
+
+def test_a_drifting_reading_in_a_steady_hold_moves_the_offset_not_k():
+    """A push into object 1, then 14 s of steady hold while the reading drifts by 0.05 N/s
+    (issue 12): with exponential forgetting (lambda = 0.9, trace bound 1) the hold forgets what
+    the push taught about K and K^ slides with the drift (here, the follower held still, to
+    559 N/m; in the closed loop, where the admittance also backs the follower off, to 144 N/m);
+    with lambda = 1 and the offset a random walk of 1 s memory, K^ stays within 1 % and the
+    offset takes the drift."""
+    K, B, xe, n = OBJECTS["object1"]
+    t, d, v = push(0.004, t_hold=14.0, t_fall=1e-3, t_post=1e-3)
+    x, xd, f = contact(K, B, xe, n, d, v)
+    hold = (t > 0.5) & (d > 0.0039)
+    f = f + n * np.where(hold, 0.05 * (t - t[np.argmax(hold)]), 0.0)
+    x, xd, f = x[d > 0], xd[d > 0], f[d > 0]  # in contact only (guard e)
+    base = dict(force_threshold=0.0, auto_reset_after=np.inf)
+    fo = estimate(wrls(forgetting=0.9, p_max=1.0, **base), x, xd, f, st=estimator_state(wrls(), x0=xe))
+    rw = estimate(wrls(forgetting=1.0, offset_walk=DT ** 2, **base), x, xd, f,
+                  st=estimator_state(wrls(), x0=xe))
+    assert abs(fo[-1, OUT_K] / K - 1) > 0.1  # measured: 500 -> 559 N/m (the closed loop: 144)
+    assert abs(rw[-1, OUT_K] / K - 1) < 0.03  # measured: 508 N/m (the offset lags the drift by ~0.05 N)
+    assert rw[-1, 8] == pytest.approx(n * 0.05 * 14.0, abs=0.1)  # c took the 0.7 N of drift (1 s lag: 0.05 N)
+
+
+def test_a_held_sample_changes_only_the_frozen_count():
+    p = wrls()
+    st = estimator_state(p, x0=0.6)
+    estimator_step(p, st, 1, 0.601, 0.0, 5.0)
+    before = st.copy()
+    E.estimator_hold(st, 1)
+    E.estimator_hold(st, 1)
+    np.testing.assert_array_equal(st[:, :E.FROZEN], before[:, :E.FROZEN])
+    assert st[1, E.FROZEN] == 1.0 and st[1, E.FROZEN_RUN] == 2.0
+    np.testing.assert_array_equal(np.delete(st, 1, axis=0), np.delete(before, 1, axis=0))
+
+
 # ---------------------------------------------------------------------------------------
 # (2) synthetic contacts with the paper's objects, default parameters
 # ---------------------------------------------------------------------------------------
@@ -505,6 +566,7 @@ def test_velocity_noise_biases_damping_low():
         ({"gate_max_residual": 0.5, "gate_close_residual": 0.1}, "gate_close_residual"),
         ({"auto_reset_after": 0.0}, "auto_reset_after"),
         ({"residual_window": "long"}, "residual_window"),
+        ({"offset_walk": -1e-6}, "offset_walk"),
     ],
 )
 def test_validation_names_argument(kwargs, name):

@@ -45,6 +45,25 @@ Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
     itself at the first update after ``auto_reset_after`` consecutive frozen samples
     (a new contact), with ``x0`` = the position of that sample; ``inf`` switches the
     automatic reset off.
+(d) *offset walk* (``offset_walk = q > 0``, the robust rule with ``lambda = 1``): ``q`` is
+    added to ``P_cc`` at every update, a random walk of the offset ``c`` (a Kalman filter
+    whose only moving parameter is ``c``). A force reading that drifts during a steady hold
+    (sensor drift, 0.05 N/s in issue 12) then moves ``c`` and not ``K^``: with exponential
+    forgetting the hold's constant regressor forgot what the push had taught about ``K``,
+    and 0.7 N of drift over 14 s took ``K^`` from 500 to 144 N/m. ``q = (dt / T_c)^2``
+    gives ``c`` a memory of about ``T_c``. With ``lambda = 1`` the prior ``P(0)`` never fades:
+    it must be uninformative (the robust rule's ``p0 = 1e8``).
+(e) *inside only* (``update_inside``, applied by the reference block, which knows the
+    contact state and the object's normal): a sample updates only while the axis is in
+    contact and the follower is at or inside the surface, the onset point ``x0`` before
+    the gate opens, the outer of ``x0`` and ``x^_e`` after. The spring-damper law holds
+    only in contact: a bounce off a stiff object or the pull-away at the end gives samples
+    of zero force outside it, which the force freeze (a) let through under sensor noise
+    (0.3 N on 50 000 N/m: ``K^`` 63 % low) and under a drifted reading (K^ 47 % low after
+    the release). The choice is on the position, not the measured force, so that noise
+    does not select the samples (a force threshold keeps the samples whose noise is
+    positive near the surface, and biases ``K^`` low). With it the robust rule sets
+    ``force_threshold = 0``. Held samples go through :func:`estimator_hold`.
 
 Confidence gate (column ``GATE``, output ``OUT_GATE``): the estimate may be handed to the
 admittance model only when, since the last reset, *all* of
@@ -92,6 +111,7 @@ __all__ = [
     "estimator_state",
     "estimator_reset",
     "estimator_step",
+    "estimator_hold",
     "estimator_outputs",
     "estimator_theta",
     "N_STATE",
@@ -168,6 +188,12 @@ class WRLSParams(NamedTuple):
         Smallest force the residual is normalised by, N.
     auto_reset_after : float
         Consecutive frozen samples after which the next update resets the estimator.
+    gate_min_force_range, gate_relaxed_k_std, gate_relax_updates : float
+        Force-range excitation criterion and the relaxed standard-error limit (``wrls``).
+    offset_walk : float
+        Random-walk variance added to ``P_cc`` per update, normalised (guard d).
+    update_inside : float
+        1.0: the reference block updates only in contact, inside the surface (guard e).
     """
 
     forgetting: float
@@ -190,6 +216,8 @@ class WRLSParams(NamedTuple):
     gate_min_force_range: float = 0.0  # N, 0: the penetration range alone (issue 12)
     gate_relaxed_k_std: float = 0.0  # relative K^ standard error accepted after gate_relax_updates (0: off)
     gate_relax_updates: float = 0.0  # updates since the reset after which gate_relaxed_k_std applies
+    offset_walk: float = 0.0  # q added to P_cc at every update: the offset c as a random walk (0: off)
+    update_inside: float = 0.0  # 1.0: the caller updates only in contact, inside the surface (reference.py)
 
 
 def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
@@ -200,7 +228,8 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
          gate_close_residual: float = 0.1, gate_max_k_std: float = 0.01,
          residual_window: float = 20.0, residual_force_floor: float = 1.0,
          auto_reset_after: float = 100.0, gate_min_force_range: float = 0.0,
-         gate_relaxed_k_std: float = 0.0, gate_relax_updates: float = 0.0) -> WRLSParams:
+         gate_relaxed_k_std: float = 0.0, gate_relax_updates: float = 0.0,
+         offset_walk: float = 0.0, update_inside: bool = False) -> WRLSParams:
     """Parameters of the WRLS estimator of eq. 42-48 with its guards and gate.
 
     Defaults: the paper's ``P(0) = 10000 I``, ``theta(0) = 0``, ``lambda = 0.90`` (sec. 5);
@@ -247,6 +276,15 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
     gate_min_force_range : float
         Force range since reset (above the noise) that satisfies the excitation criterion
         instead of ``gate_min_range``, N, ``>= 0`` (0: off).
+    gate_relaxed_k_std, gate_relax_updates : float
+        The relative standard error of ``K^`` accepted once ``gate_relax_updates`` updates
+        ran without the gate opening (0: off).
+    offset_walk : float
+        ``q >= 0`` added to ``P_cc`` at every update (guard d): the offset ``c`` is a random
+        walk, so that a slowly drifting force reading moves ``c`` and not ``K^``. 0: off.
+    update_inside : bool
+        Tells the caller (the reference block) to update only while the axis is in
+        contact and the follower is at or inside the contact surface (guard e).
 
     Returns
     -------
@@ -292,7 +330,9 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
                       gate_min_force_range=checked_float("gate_min_force_range", gate_min_force_range, 0.0, 1e6,
                                                          unit="N"),
                       gate_relaxed_k_std=checked_float("gate_relaxed_k_std", gate_relaxed_k_std, 0.0, 1e3),
-                      gate_relax_updates=checked_float("gate_relax_updates", gate_relax_updates, 0.0, 1e12))
+                      gate_relax_updates=checked_float("gate_relax_updates", gate_relax_updates, 0.0, 1e12),
+                      offset_walk=checked_float("offset_walk", offset_walk, 0.0, 1e6),
+                      update_inside=1.0 if update_inside else 0.0)
 
 
 def estimator_state(p: WRLSParams, x0=None) -> np.ndarray:
@@ -435,7 +475,7 @@ def estimator_step(p, state, axis, x, xdot, f):
     row[P + 5] = q12 * scale
     row[P + 6] = q02 * scale
     row[P + 7] = q12 * scale
-    row[P + 8] = q22 * scale
+    row[P + 8] = q22 * scale + p.offset_walk  # guard (d)
     # gate bookkeeping
     row[N_UPD] += 1.0
     if x < row[X_LO]:
@@ -470,6 +510,21 @@ def estimator_step(p, state, axis, x, xdot, f):
                         else p.gate_max_k_std) * k_hat):
         row[GATE] = 1.0
     return row[GATE]
+
+
+@njit(cache=True)
+def estimator_hold(state, axis):
+    """A sample that is not used (guard e): theta and P held, counted as frozen.
+
+    Parameters
+    ----------
+    state : (3, N_STATE) float64 ndarray
+        Updated in place.
+    axis : int
+        0, 1 or 2.
+    """
+    state[axis, FROZEN] = 1.0
+    state[axis, FROZEN_RUN] += 1.0
 
 
 @njit(cache=True)

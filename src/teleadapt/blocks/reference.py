@@ -58,7 +58,11 @@ from teleadapt.blocks.estimator import (
     OUT_K,
     OUT_TRACE,
     OUT_XE,
+    N_UPD as EST_N_UPD,
+    THETA as EST_THETA,
+    X0 as EST_X0,
     WRLSParams,
+    estimator_hold,
     estimator_outputs,
     estimator_reset,
     estimator_step,
@@ -136,8 +140,8 @@ class ReferenceState(NamedTuple):
     # entry count, exit count, release back-off (m), safety back-off (m), last free reference
     # (m), variance samples, surface known, force at the onset (N, slow average), follower at the
     # onset (m), slow force average (10 x noise_window samples, N), this tick's force limit (N),
-    # the torque-level limit's integral (N)]
-    rob: np.ndarray = np.zeros((3, 14))
+    # the torque-level limit's integral (N), the follower's last position that did not read as a touch (m)]
+    rob: np.ndarray = np.zeros((3, 15))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((4, 3))  # the sensor's tare (the loop passes the sensor's own)
 
@@ -147,7 +151,7 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
     z = np.zeros
     return ReferenceState(**{k: rows[k] for k in OUTPUTS}, est=est, est_out=est_out, adm=adm, bw=bw, mode=z(3),
                           surf=z(3), trusted=z((3, 2)), pen=z(3), blend_active=z(3), blend_anchor=z(3), blend_t0=z(3),
-                          blend_T=z(3), pva=z(3), rob=z((3, 14)), acc_f=z(3), tare=z((4, 3)))
+                          blend_T=z(3), pva=z(3), rob=z((3, 15)), acc_f=z(3), tare=z((4, 3)))
 
 
 @njit(cache=True, inline="always")
@@ -242,10 +246,33 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             B_used[a] = np.nan
             continue
         n = normal[a]
-        estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
+        state = int(mode[a])
+        if est_p.update_inside > 0.5:
+            # guard (e) of the estimator: only in contact, with the follower at or inside the
+            # surface: the last position that did not read as a touch (a 100 mm/s impact on
+            # 50 000 N/m runs on 0.2 mm in the 5 debounce ticks, and a 0.5 N rest is 0.01 mm
+            # deep), or the estimated surface when it lies further out once gate_min_updates
+            # updates ran; a bounce or a pull-away reads zero force outside it
+            x_in = n * (rob[a, 14] if robust else est[a, EST_X0])
+            if est[a, EST_N_UPD] >= est_p.gate_min_updates and n * est_out[a, OUT_XE] < x_in:
+                x_in = n * est_out[a, OUT_XE]
+            use = state != 0 and n * X_f[a] >= x_in
+            if use and est[a, EST_N_UPD] >= 10.0 and est_out[a, OUT_K] >= est_p.gate_k_min:
+                # the object pushes and cannot pull: where the estimate predicts no push (the
+                # follower leaves faster than the damper lets the surface follow, f = 0) the
+                # linear law does not hold either (without this test object 1's first touch, whose
+                # damper lets go, left K^ at 498 N/m and B^ at 9.4 N s/m)
+                f_hat = (est[a, EST_THETA] * (X_f[a] - est[a, EST_X0]) / est_p.position_scale
+                         + est[a, EST_THETA + 1] * Xd_f[a] / est_p.velocity_scale + est[a, EST_THETA + 2])
+                use = n * f_hat > 0.0
+            if use:
+                estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
+            else:
+                estimator_hold(est, a)
+        else:
+            estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
         estimator_outputs(est_p, est, a, est_out[a])
         gate = est_out[a, OUT_GATE] > 0.5
-        state = int(mode[a])
         fh_n = n * F_hf[a]
         leader_pen = n * (X_m[a] - surf[a])
         leader_lead = n * (X_m[a] - X_f[a])
@@ -282,6 +309,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     rob[a, 2] += 1.0
                 else:
                     rob[a, 2] = 0.0
+                    rob[a, 14] = X_f[a]  # the last position that did not read as a touch
                 if rob[a, 2] >= sp.debounce:
                     new = LEARN
                     ev = EV_ENTER
@@ -299,7 +327,17 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # moves the estimated surface out with the follower (x^_e ran 600 -> 517 mm
                 # under 0.05 N/s of drift), the onset point stays where the touch was
                 d_on = n * (X_f[a] - rob[a, 10])
-                withdrawn = releasing and (depth < -sp.exit_margin or d_on < -sp.exit_margin)
+                # once K^ is trusted the surface lies at most F_onset / K^ outside the onset
+                # point: a follower withdrawn past that (and a fifth of exit_margin) touches
+                # nothing, however slowly it withdraws (a drifted reading of 0.4 N held the state
+                # 0.33 s after the pull-away while the follower crept back the 5 mm)
+                w_on = sp.exit_margin
+                if state == ADMIT and trusted[a, 0] > 0.0:
+                    f_on = rob[a, 9] if rob[a, 9] > thr else thr
+                    w_k = f_on / trusted[a, 0] + 0.2 * sp.exit_margin
+                    if w_k < w_on:
+                        w_on = w_k
+                withdrawn = releasing and (depth < -sp.exit_margin or d_on < -w_on)
                 # the follower and the mapped leader are exit_margin outside where the touch
                 # began and nothing is read: no contact, whatever the operator's force (under
                 # 0.3 N of noise on 50 N/m the estimate ran 30 mm out and an operator pressing
