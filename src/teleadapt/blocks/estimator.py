@@ -55,8 +55,9 @@ Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
     it must be uninformative (the robust rule's ``p0 = 1e8``).
 (e) *inside only* (``update_inside``, applied by the reference block, which knows the
     contact state and the object's normal): a sample updates only while the axis is in
-    contact and the follower is at or inside the surface, the onset point ``x0`` before
-    the gate opens, the outer of ``x0`` and ``x^_e`` after. The spring-damper law holds
+    contact and the follower is at or inside the surface (its last position before the force
+    read as a touch; the outer of that and ``x^_e`` once 10 updates ran), and where the
+    estimate predicts a push (the object cannot pull). The spring-damper law holds
     only in contact: a bounce off a stiff object or the pull-away at the end gives samples
     of zero force outside it, which the force freeze (a) let through under sensor noise
     (0.3 N on 50 000 N/m: ``K^`` 63 % low) and under a drifted reading (K^ 47 % low after

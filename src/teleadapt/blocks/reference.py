@@ -251,13 +251,16 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             # guard (e) of the estimator: only in contact, with the follower at or inside the
             # surface: the last position that did not read as a touch (a 100 mm/s impact on
             # 50 000 N/m runs on 0.2 mm in the 5 debounce ticks, and a 0.5 N rest is 0.01 mm
-            # deep), or the estimated surface when it lies further out once gate_min_updates
-            # updates ran; a bounce or a pull-away reads zero force outside it
+            # deep), or the estimated surface when it lies further out once 10 updates ran (the
+            # averaged reading crosses the threshold 0.6 mm deep in 900 N/m at 29 mm/s, and the
+            # learning phase's first back-off runs through those 0.6 mm at 27 mm/s: the samples
+            # that tell B); a bounce or a pull-away reads zero force outside it
+            informed = est[a, EST_N_UPD] >= 10.0 and est_out[a, OUT_K] >= est_p.gate_k_min
             x_in = n * (rob[a, 14] if robust else est[a, EST_X0])
-            if est[a, EST_N_UPD] >= est_p.gate_min_updates and n * est_out[a, OUT_XE] < x_in:
+            if informed and n * est_out[a, OUT_XE] < x_in:
                 x_in = n * est_out[a, OUT_XE]
             use = state != 0 and n * X_f[a] >= x_in
-            if use and est[a, EST_N_UPD] >= 10.0 and est_out[a, OUT_K] >= est_p.gate_k_min:
+            if use and informed:
                 # the object pushes and cannot pull: where the estimate predicts no push (the
                 # follower leaves faster than the damper lets the surface follow, f = 0) the
                 # linear law does not hold either (without this test object 1's first touch, whose
