@@ -235,6 +235,31 @@ def test_live_app_steps_in_real_time(scenario, free_port, tmp_path):
         app.stop()
 
 
+def test_recording_to_an_unwritable_path_goes_to_a_fallback(scenario, free_port, tmp_path):
+    """A recording is never lost (issue 10): a path that cannot be written falls back to one
+    that can, and the page says where. (Beside the other live-page tests, so that one worker
+    compiles the real-time loop once.)"""
+    pytest.importorskip("viser")
+    from teleadapt.viz.live import LiveApp
+
+    s = LiveSession(build(scenario), record_every=5)
+    s.compile()
+    (tmp_path / "file").write_text("x")
+    bad = tmp_path / "file" / "rec.npz"  # a file where a folder should be: unwritable even for root
+    live = LiveApp(s, port=free_port, out=bad, verbose=False)
+    try:
+        live.cb_record.value = True
+        time.sleep(0.4)
+        live.cb_record.value = False  # saves
+        p = live.last_saved
+        assert p is not None and p != bad and p.is_file()
+        assert str(p) in live.message and "instead" in live.message
+        assert len(load_trace(p)) > 5
+        p.unlink()
+    finally:
+        live.stop()
+
+
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_live_app_survives_visers_cross_thread_race(scenario, free_port, tmp_path, monkeypatch):
     """viser's Event.set from the page thread can raise 'deque mutated during iteration'

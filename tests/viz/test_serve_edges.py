@@ -1,5 +1,5 @@
-"""Servers at the edge (issue 10): bad ports and hosts fail fast, foreign origins are refused,
-a recording is never lost."""
+"""Servers at the edge (issue 10): bad ports and hosts fail fast, foreign origins are refused.
+(That a recording is never lost is tested in test_live.py, beside the other live-page tests.)"""
 
 from __future__ import annotations
 
@@ -11,8 +11,6 @@ import pytest
 from typer.testing import CliRunner
 
 from teleadapt.cli import app
-from teleadapt.sim import build
-from teleadapt.trace import load_trace
 from teleadapt.viz._serve import BindError, check_bind, origin_allowed
 
 runner = CliRunner()
@@ -100,25 +98,3 @@ def test_websocket_from_another_origin_is_refused(short_trace, free_port):
         assert _handshake(port, f"http://127.0.0.1:{port}") == 101
     finally:
         view.stop()
-
-
-def test_recording_to_an_unwritable_path_goes_to_a_fallback(scenario, free_port, tmp_path):
-    pytest.importorskip("viser")
-    from teleadapt.viz.live import LiveApp, LiveSession
-
-    s = LiveSession(build(scenario), record_every=5)
-    s.compile()
-    (tmp_path / "file").write_text("x")
-    bad = tmp_path / "file" / "rec.npz"  # a file where a folder should be: unwritable even for root
-    live = LiveApp(s, port=free_port, out=bad, verbose=False)
-    try:
-        live.cb_record.value = True
-        time.sleep(0.4)
-        live.cb_record.value = False  # saves
-        p = live.last_saved
-        assert p is not None and p != bad and p.is_file()
-        assert str(p) in live.message and "instead" in live.message
-        assert len(load_trace(p)) > 5
-        p.unlink()
-    finally:
-        live.stop()
