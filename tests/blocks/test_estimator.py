@@ -243,6 +243,15 @@ def test_a_drifting_reading_in_a_steady_hold_moves_the_offset_not_k():
     assert rw[-1, 8] == pytest.approx(n * 0.05 * 14.0, abs=0.1)  # c took the 0.7 N of drift (1 s lag: 0.05 N)
 
 
+def test_the_prediction_is_the_a_priori_residuals_model():
+    p = wrls()
+    st = estimator_state(p, x0=0.6)
+    for x, xd, f in ((0.601, 0.01, 0.5), (0.603, 0.004, 1.6), (0.6025, -0.002, 1.2)):
+        f_hat = E.estimator_predict(p, st, 0, x, xd)
+        estimator_step(p, st, 0, x, xd, f)
+        assert st[0, E.RESID] == f - f_hat
+
+
 def test_a_held_sample_changes_only_the_frozen_count():
     p = wrls()
     st = estimator_state(p, x0=0.6)

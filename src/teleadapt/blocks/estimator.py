@@ -113,6 +113,7 @@ __all__ = [
     "estimator_reset",
     "estimator_step",
     "estimator_hold",
+    "estimator_predict",
     "estimator_outputs",
     "estimator_theta",
     "N_STATE",
@@ -511,6 +512,15 @@ def estimator_step(p, state, axis, x, xdot, f):
                         else p.gate_max_k_std) * k_hat):
         row[GATE] = 1.0
     return row[GATE]
+
+
+@njit(cache=True)
+def estimator_predict(p, state, axis, x, xdot):
+    """The force the current estimate predicts at ``(x, xdot)``, ``phi^T theta`` (N), in the
+    arithmetic of :func:`estimator_step`'s a-priori residual (eq. 35)."""
+    row = state[axis]
+    return ((x - row[X0]) / p.position_scale * row[THETA + 0] + xdot / p.velocity_scale * row[THETA + 1]
+            + 1.0 * row[THETA + 2])
 
 
 @njit(cache=True)

@@ -59,11 +59,11 @@ from teleadapt.blocks.estimator import (
     OUT_TRACE,
     OUT_XE,
     N_UPD as EST_N_UPD,
-    THETA as EST_THETA,
     X0 as EST_X0,
     WRLSParams,
     estimator_hold,
     estimator_outputs,
+    estimator_predict,
     estimator_reset,
     estimator_step,
 )
@@ -265,9 +265,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # follower leaves faster than the damper lets the surface follow, f = 0) the
                 # linear law does not hold either (without this test object 1's first touch, whose
                 # damper lets go, left K^ at 498 N/m and B^ at 9.4 N s/m)
-                f_hat = (est[a, EST_THETA] * (X_f[a] - est[a, EST_X0]) / est_p.position_scale
-                         + est[a, EST_THETA + 1] * Xd_f[a] / est_p.velocity_scale + est[a, EST_THETA + 2])
-                use = n * f_hat > 0.0
+                use = n * estimator_predict(est_p, est, a, X_f[a], Xd_f[a]) > 0.0
             if use:
                 estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
             else:
