@@ -31,6 +31,10 @@ def test_bad_channel_keys_name_the_key(obj1):
         obj1.override({"channel.forward.loss": 1.5})
     with pytest.raises(ScenarioError, match="channel.passivity"):
         obj1.override({"channel.passivity": "wave"})
+    with pytest.raises(ScenarioError, match="channel.tdpa_ports"):
+        obj1.override({"channel.tdpa_ports": "hands"})
+    with pytest.raises(ScenarioError, match="channel.tdpa_controller"):
+        obj1.override({"channel.tdpa_controller": "wave"})
     with pytest.raises(ScenarioError, match="channel.backward"):
         obj1.override({"channel.backward.loss": 0.9, "channel.backward.burst": 2.0})
 
@@ -50,7 +54,8 @@ def test_loop_delays_each_direction_by_the_configured_time(obj1):
 
 def test_observer_energy_is_the_integral_of_the_port_powers(obj1):
     """E_l, E_f against the sums of -(tau - h) . qd dt, h = C(q, qd) qd + g(q) of the nominal arms
-    (the robot models, not the loop's kernels), from the trace's joint states and torques."""
+    (the robot models, not the loop's kernels), from the trace's joint states and torques; the end
+    ports E_end_l, E_end_f against the sums of F_h . Xd_l dt and -F_e,measured . Xd_f dt."""
     sc = obj1.override({"duration": 5.5, "channel.delay_s": 0.03})
     tr = simulate(sc)
     arms = models(sc)
@@ -62,11 +67,20 @@ def test_observer_energy_is_the_integral_of_the_port_powers(obj1):
         h = np.array([arm.coriolis(q[k], qd[k]) + arm.gravload(q[k]) for k in range(len(q))])
         P = -np.sum((tau - h) * qd, axis=1)
         np.testing.assert_allclose(tr[key], np.cumsum(P) * sc.dt, rtol=1e-6, atol=1e-9 * np.abs(P).sum() * sc.dt)
+    # the Cartesian rows are the tick's own measurements (taken before its physics)
+    for key, P in (("E_end_l", np.sum(tr["F_h"] * tr["Xd_l"], axis=1)),
+                   ("E_end_f", -np.sum(tr["F_em"] * tr["Xd_f"], axis=1))):
+        np.testing.assert_allclose(tr[key], np.cumsum(P) * sc.dt, rtol=1e-9, atol=1e-12 * np.abs(P).sum() * sc.dt)
     assert np.ptp(tr["E_l"]) > 1e-3 and np.ptp(tr["E_f"]) > 1e-3
+    assert np.ptp(tr["E_end_l"]) > 0.1 and np.ptp(tr["E_end_f"]) > 1e-4  # the start, the first 2 N push (0.34 mJ)
     m = compute_metrics(tr)
     assert m["energy_ports_min_J"] == pytest.approx(min(0.0, float(np.min(tr["E_l"] + tr["E_f"]))))
-    assert m["energy_min_J"] == m["energy_ports_min_J"]  # the layer is off: nothing dissipated
+    assert m["energy_ends_min_J"] == pytest.approx(min(0.0, float(np.min(tr["E_end_l"] + tr["E_end_f"]))))
+    assert m["energy_min_J"] == m["energy_ends_min_J"]  # the layer's default ports, off: nothing dissipated
+    assert m["energy_min_J"] < -0.1  # the leader's pull to the follower at the start (no layer)
     assert m["dissipated_J"] == 0.0 and m["packets_lost"] == 0
+    m = compute_metrics(simulate(sc.override({"channel.tdpa_ports": "actuators"})))
+    assert m["energy_min_J"] == m["energy_ports_min_J"]
 
 
 def test_live_runner_with_a_channel_equals_the_batch_run(obj1):
@@ -110,32 +124,70 @@ def test_the_robust_rule_bounds_the_force_of_a_delay_destabilised_loop_and_the_l
     loop's contact force bounded (against 25 kN with the paper rule, below: 41 N sustained before
     2026-12-17; now the follower, swinging up to 60 mm ahead of its delayed reference, is held to
     the approach speed and does not reach the object in 7 s), but the loop still generates energy
-    (-17 J; -371 J while it struck the object) and the operator meets 58 N; with the passivity
-    layer on it is bounded. Unstable as in the maps (docs/channel.md): a force above ten times the
-    2 N push."""
+    (-17 J at the actuators, -8.4 J at the ends) and the operator meets 58 N; with the passivity
+    layer on it is bounded, reaches the object, and its ledger holds to -0.14 mJ (measured;
+    docs/channel.md: the controller acts at the actuators one tick before the ports see it).
+    Unstable as in the maps (docs/channel.md): a force above ten times the 2 N push."""
     sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0})
     off = compute_metrics(simulate(sc))
     on = compute_metrics(simulate(sc.override({"channel.passivity": "tdpa"})))
     assert max(off["F_e_max_N"], off["F_h_max_N"]) > 20.0 and off["F_e_max_N"] < 1000  # the operator pushes 2 N
-    assert off["energy_min_J"] < -10
-    assert on["finite"] and on["F_e_max_N"] < 50 and on["F_h_max_N"] < 100
-    assert on["energy_min_J"] >= -1e-9 and on["dissipated_J"] > 0
+    assert off["energy_ports_min_J"] < -10 and off["energy_min_J"] < -5
+    assert on["finite"] and max(on["F_e_max_N"], on["F_h_max_N"]) < 20.0 and on["F_e_max_N"] > 1.5
+    assert -1e-3 < on["energy_min_J"] < 0.0 and on["dissipated_J"] > 0
 
 
 def test_the_layer_keeps_a_delay_destabilised_loop_bounded(obj1):
     """100 ms each way with a stiff leader (K_p = 10 000), the paper's contact rule (no force
-    safety layer): unbounded without the layer, bounded with it; the layer's dissipation is the
-    damping it recorded, and its ledger stays >= 0."""
+    safety layer): unbounded without the layer (25 kN); bounded with the default layer (end
+    ports, the position-modifying controller), which keeps the follower on the leader in free
+    space (< 2 mm RMS; measured 0.65 mm) and its ledger to -0.14 mJ; bounded also with the
+    first layer (actuator ports, joint damping, strict split: explicit keys), whose dissipation
+    is the damping it recorded and whose ledger holds exactly, at 30 mm of free-space error."""
     sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0,
                         "contact_rule": "paper"})
     off = compute_metrics(simulate(sc))
-    tr = simulate(sc.override({"channel.passivity": "tdpa"}))
-    on = compute_metrics(tr)
     assert off["F_e_max_N"] > 1000 and off["energy_min_J"] < -1e3  # the operator pushes 2 N at most
-    assert on["finite"] and on["F_e_max_N"] < 50 and on["F_h_max_N"] < 100
-    assert on["energy_min_J"] >= -1e-9 and on["dissipated_J"] > 0
+    on = compute_metrics(simulate(sc.override({"channel.passivity": "tdpa"})))
+    assert on["finite"] and max(on["F_e_max_N"], on["F_h_max_N"]) < 20.0
+    assert -1e-3 < on["energy_min_J"] and on["dissipated_J"] > 0 and on["position_error_free_rms_m"] < 2e-3
+    tr = simulate(sc.override({"channel.passivity": "tdpa", "channel.tdpa_ports": "actuators",
+                               "channel.tdpa_controller": "damping", "channel.tdpa_damping_ratio": 10.0,
+                               "channel.tdpa_local_share": 0.0}))
+    old = compute_metrics(tr)
+    assert old["finite"] and old["F_e_max_N"] < 50 and old["F_h_max_N"] < 100
+    assert old["energy_min_J"] >= -1e-9 and old["dissipated_J"] > 0 and old["position_error_free_rms_m"] > 0.01
     for side in ("l", "f"):
         dD = np.diff(np.concatenate([[0.0], tr[f"D_{side}"]]))
         qd = _before(tr[f"qd_{side}"], np.zeros(3))
         np.testing.assert_allclose(dD, tr[f"alpha_{side}"] * np.sum(qd ** 2, axis=1) * sc.dt,
                                    rtol=1e-9, atol=1e-14 * max(1.0, tr[f"D_{side}"][-1]))  # a running sum's difference
+
+
+def test_the_position_controller_does_not_chatter_on_a_stiff_object(obj1):
+    """20 000 N/m at zero delay, the layer on: joint damping at the actuators fights the follower's
+    servo pressing into the object and the two chatter (350 N measured); the position-modifying
+    controller lets the servo's target slip instead: bounded at the operator's 2 N, ledger kept."""
+    sc = obj1.override({"duration": 7.0, "objects.0.stiffness": 20000.0, "channel.passivity": "tdpa"})
+    new = compute_metrics(simulate(sc))
+    old = compute_metrics(simulate(sc.override({"channel.tdpa_ports": "actuators", "channel.tdpa_controller": "damping",
+                                                "channel.tdpa_damping_ratio": 10.0, "channel.tdpa_local_share": 0.0})))
+    assert old["F_e_max_N"] > 100.0
+    assert new["F_e_max_N"] < 3.0 and new["energy_min_J"] >= -1e-6 and new["contact_time_s"] > 1.0
+    assert abs(new["force_error_steady_rel"]) < 0.05
+
+
+def test_the_layer_starts_the_leader_where_it_is(obj1):
+    """The leader starts 0.47 rad (joint 2) from the mapped follower: its servo holds energy the
+    network never received. With the layer on, the first tick's offset takes that error (e_l = 0),
+    the start does not jerk the hand (F_h < 1 N in the first 0.1 s, against 7 N without), and the
+    drift compensation brings the target back as the operator's input pays for it: in contact the
+    leader-follower shift is the layer-off run's within 5 %."""
+    sc = obj1.override({"duration": 7.0})
+    off = simulate(sc)
+    tr = simulate(sc.override({"channel.passivity": "tdpa"}))
+    assert abs(off["e_l"][0, 1]) > 0.4 and np.all(np.abs(tr["e_l"][0]) < 1e-12)
+    first = tr.t < 0.1
+    assert np.linalg.norm(off["F_h"][first], axis=1).max() > 5.0 and np.linalg.norm(tr["F_h"][first], axis=1).max() < 1.0
+    m_off, m_on = compute_metrics(off), compute_metrics(tr)
+    assert m_on["leader_follower_shift_contact_m"] == pytest.approx(m_off["leader_follower_shift_contact_m"], rel=0.05)

@@ -52,7 +52,7 @@ def transparency_price(sc: Scenario) -> dict:
 
 #: the metrics ``teleadapt channel-price`` shows for both runs
 SHOWN = ("position_error_free_rms_m", "position_error_free_rms_undelayed_m", "leader_follower_shift_contact_undelayed_m",
-         "force_error_steady_rel", "energy_min_J", "energy_ports_min_J", "dissipated_J", "packets_lost",
+         "force_error_steady_rel", "energy_min_J", "energy_ports_min_J", "energy_ends_min_J", "dissipated_J", "packets_lost",
          "delay_seen_round_trip_mean_s", "F_e_max_N", "F_h_max_N", "finite")
 
 

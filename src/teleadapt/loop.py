@@ -47,7 +47,15 @@ from teleadapt.blocks.passivity import (
     PC_EIN_L,
     PC_EOUT_F,
     PC_EOUT_L,
+    PC_END_F,
+    PC_END_L,
+    PC_OFF_F,
+    PC_OFF_L,
+    PC_R_F,
+    PC_R_L,
+    N_PC,
     PassivityParams,
+    apply_target_offset,
     side_pc,
 )
 from teleadapt.blocks.operator import S_FSTAR, S_XH, OperatorParams, operator_force, operator_intent_step
@@ -145,6 +153,9 @@ SCALARS = (
     ("lost_bwd", "-", "backward packets lost or dropped out of order so far"),
     ("delay_fwd", "s", "age of the forward packet in use (delay seen this tick)"),
     ("delay_bwd", "s", "age of the backward packet in use (delay seen this tick)"),
+    ("E_end_l", "J", "passivity observer, leader end port (the hand): energy into the network, sum of F_h . Xd_l dt"),
+    ("E_end_f", "J", "passivity observer, follower end port (the object): energy into the network, sum of "
+     "-F_e,measured . Xd_f dt"),
 )
 
 
@@ -205,7 +216,7 @@ class LoopParams(NamedTuple):
     tau_max_l: np.ndarray = np.full(3, np.inf)
     tau_max_f: np.ndarray = np.full(3, np.inf)
     # the channel's time-domain passivity layer (blocks/passivity.py; off: observers only)
-    pc: PassivityParams = PassivityParams(False, 10.0, 0.0)
+    pc: PassivityParams = PassivityParams(False, 0.5, 0.5, True, 1.0, True)
 
 
 class LoopState(NamedTuple):
@@ -227,7 +238,7 @@ class LoopState(NamedTuple):
     ext_xh: np.ndarray  # (3,) intent written by a live driver when external_intent
     flags: np.ndarray  # (1,) 1.0 once the run diverged
     ext_fh: np.ndarray  # (3,) operator force estimated by a device driver when external_force, N
-    pc: np.ndarray  # (16,) passivity observers and controllers (blocks/passivity.py)
+    pc: np.ndarray  # (N_PC,) passivity observers and controllers (blocks/passivity.py)
 
     # the blocks' outputs are views of the bus ``v``: a copy or a pickle must keep them so
     def __deepcopy__(self, memo):
@@ -421,6 +432,8 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     fd, fj, fl, fgb, fbg, fC = fwd_p.delay_ticks, fwd_p.jitter_ticks, fwd_p.loss, fwd_p.p_gb, fwd_p.p_bg, fwd_p.capacity
     bd, bj, bl, bgb, bbg, bC = bwd_p.delay_ticks, bwd_p.jitter_ticks, bwd_p.loss, bwd_p.p_gb, bwd_p.p_bg, bwd_p.capacity
     pp = P.pc
+    pc_l = PC_END_L if pp.ends else PC_EIN_L
+    pc_f = PC_END_F if pp.ends else PC_EIN_F
     sen_p = P.sensor
     guard = P.guard
     ext_intent = P.external_intent
@@ -444,8 +457,8 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
             operator_force(opp, X_h, l_X, l_Xd, F_h)
         # 3. forward channel: eq. 9, then the channel (blocks/mapping, blocks/channel)
         map_leader_packet(mp, l_X, l_Xd, l_Xdd, F_h, f_in)
-        f_ein[0] = pcs[PC_EIN_L]
-        f_ein[1] = pcs[PC_EOUT_L]
+        f_ein[0] = pcs[pc_l]  # the leader's E_in of the ports the layer uses
+        f_ein[1] = pcs[pc_l + 1]
         channel_kernel(fd, fj, fl, fgb, fbg, fC, f_in, f_ein, f_out, f_eout, f_buf, f_ebuf, f_arr, f_info, f_rng, tick)
         # 4. environment, eq. 4, and force sensor (blocks/environment, blocks/sensor)
         environment_force(env, f_X, f_Xd, F_e, env_contact)
@@ -458,6 +471,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         # 6. follower joint target and torque, eq. 28-30
         st_f, det_f = target_kernel(f_ikk, f_ikp, f_nom, f_wkt, f_qlim, f_cp, f_cl, f_dmin, f_lmax, X_r, Xd_r,
                                     Xdd_r, f_qt, f_qn, f_qdt, f_qddt, f_Jt, f_iks, f_tmp, f_tmp2)
+        apply_target_offset(pp, pcs, PC_OFF_F, f_qt, f_q, tick == 0)  # the position-modifying passivity controller's slip
         error_kernel(f_q, f_qd, f_qdd, f_qt, f_qdt, f_qddt, f_third, F_em, f_phi, f_ff, dt, f_kp, f_kv, f_ki,
                      f_e, f_ed, f_edd, f_ei, f_ffv, f_Phi, f_nnin)
         torque_kernel(f_nom, f_nnp, f_nns, f_nnin, f_Phi, f_uN, f_ffv, f_e, f_ed, f_ei, f_kp, f_kv, f_ki,
@@ -468,25 +482,28 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         if flim_on:
             force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J,
                                f_tau, f_ei, f_e, dt, F_lim)
-        sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_D_F, f_eout[0], f_tau, f_h, f_qd, f_M, dt)
+        sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_END_F, PC_D_F, PC_OFF_F, PC_R_F, f_eout[0], f_tau, f_h, f_qd,
+                                 f_M, f_e, f_ei, f_kp, f_kv, f_ki, F_em, f_Xd, -1.0, dt)
         _saturate(f_tau, tmax_f)
         # 7. backward channel, then the inverse of eq. 9
         for i in range(3):
             b_in[0, i] = f_X[i]
             b_in[1, i] = f_Xd[i]
             b_in[2, i] = f_Xdd[i]
-        b_ein[0] = pcs[PC_EIN_F]
-        b_ein[1] = pcs[PC_EOUT_F]
+        b_ein[0] = pcs[pc_f]
+        b_ein[1] = pcs[pc_f + 1]
         channel_kernel(bd, bj, bl, bgb, bbg, bC, b_in, b_ein, b_out, b_eout, b_buf, b_ebuf, b_arr, b_info, b_rng, tick)
         map_follower_packet(mp, b_out, X_fl, Xd_b, Xdd_b)
         # 8. leader joint target and torque, eq. 10-12
         st_l, det_l = target_kernel(l_ikk, l_ikp, l_nom, l_wkt, l_qlim, l_cp, l_cl, l_dmin, l_lmax, X_fl, Xd_b,
                                     Xdd_b, l_qt, l_qn, l_qdt, l_qddt, l_Jt, l_iks, l_tmp, l_tmp2)
+        apply_target_offset(pp, pcs, PC_OFF_L, l_qt, l_q, tick == 0)
         error_kernel(l_q, l_qd, l_qdd, l_qt, l_qdt, l_qddt, l_third, F_h, l_phi, l_ff, dt, l_kp, l_kv, l_ki,
                      l_e, l_ed, l_edd, l_ei, l_ffv, l_Phi, l_nnin)
         torque_kernel(l_nom, l_nnp, l_nns, l_nnin, l_Phi, l_uN, l_ffv, l_e, l_ed, l_ei, l_kp, l_kv, l_ki,
                       l_acc, l_qd, l_wk, l_M, l_h, l_J, F_h, l_tau)
-        sc[SC.alpha_l] = side_pc(pp, pcs, PC_EIN_L, PC_D_L, b_eout[0], l_tau, l_h, l_qd, l_M, dt)
+        sc[SC.alpha_l] = side_pc(pp, pcs, PC_EIN_L, PC_END_L, PC_D_L, PC_OFF_L, PC_R_L, b_eout[0], l_tau, l_h, l_qd,
+                                 l_M, l_e, l_ei, l_kp, l_kv, l_ki, F_h, l_Xd, 1.0, dt)
         _saturate(l_tau, tmax_l)
         # 9. both plants over the tick with the control held, semi-implicit Euler sub-steps:
         # the hand, the objects and the stops are physics, re-evaluated at every sub-step
@@ -523,6 +540,8 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         sc[SC.E_f] = pcs[PC_EIN_F] - pcs[PC_EOUT_F]
         sc[SC.D_l] = pcs[PC_D_L]
         sc[SC.D_f] = pcs[PC_D_F]
+        sc[SC.E_end_l] = pcs[PC_END_L] - pcs[PC_END_L + 1]
+        sc[SC.E_end_f] = pcs[PC_END_F] - pcs[PC_END_F + 1]
         sc[SC.lost_fwd] = f_info[1]
         sc[SC.lost_bwd] = b_info[1]
         sc[SC.delay_fwd] = f_info[2] * dt
@@ -593,5 +612,5 @@ def make_state(P: LoopParams, *, ql0, qf0, op_state, est_state, bw_state, adm_st
         ext_xh=np.array(op_state[S_XH:S_XH + 3]),
         flags=np.zeros(1),
         ext_fh=np.zeros(3),
-        pc=np.zeros(16),
+        pc=np.zeros(N_PC),
     )

@@ -301,7 +301,8 @@ def _settle_time(t, est, true, rel, abs_tol, i_start, i_end) -> float:
 
 
 CHANNEL_KEYS = ("position_error_free_rms_undelayed_m", "position_error_free_max_undelayed_m",
-                "leader_follower_shift_contact_undelayed_m", "energy_min_J", "energy_ports_min_J", "dissipated_J",
+                "leader_follower_shift_contact_undelayed_m", "energy_min_J", "energy_ports_min_J", "energy_ends_min_J",
+                "dissipated_J",
                 "packets_lost", "delay_seen_round_trip_mean_s", "F_e_max_N", "F_h_max_N")
 
 
@@ -327,7 +328,16 @@ def channel_metrics(trace: Trace, free_after: np.ndarray, contact: np.ndarray) -
         return out
     ports = trace["E_l"] + trace["E_f"]
     out["energy_ports_min_J"] = float(min(0.0, np.nanmin(ports)))
-    out["energy_min_J"] = float(min(0.0, np.nanmin(ports + trace["D_l"] + trace["D_f"])))
+    # at the actuators the observers see the torque before the passivity controllers, so the
+    # network's energy adds what they dissipated; at the ends they see the flows after them
+    ends_min = None
+    if "E_end_l" in trace:
+        ends_min = float(min(0.0, np.nanmin(trace["E_end_l"] + trace["E_end_f"])))
+        out["energy_ends_min_J"] = ends_min
+    if (trace.scenario.get("channel") or {}).get("tdpa_ports") == "ends" and ends_min is not None:
+        out["energy_min_J"] = ends_min
+    else:
+        out["energy_min_J"] = float(min(0.0, np.nanmin(ports + trace["D_l"] + trace["D_f"])))
     out["dissipated_J"] = float(trace["D_l"][-1] + trace["D_f"][-1])
     out["packets_lost"] = int(trace["lost_fwd"][-1] + trace["lost_bwd"][-1])
     out["delay_seen_round_trip_mean_s"] = float(np.mean(trace["delay_fwd"] + trace["delay_bwd"]))

@@ -396,11 +396,24 @@ class Channel(_M):
     passivity: Literal["off", "tdpa"] = Field("off", description="time-domain passivity layer on the channel's "
                                               "power ports: 'off' (observers only) or 'tdpa' (observers and "
                                               "passivity controllers)")
-    tdpa_damping_ratio: float = Field(10.0, gt=0.0, le=1000.0, description="largest joint damping a passivity "
-                                      "controller adds, in units of its arm's smallest joint inertia over dt")
-    tdpa_local_share: float = Field(0.0, ge=0.0, le=1.0, description="share of a side's input energy "
+    tdpa_damping_ratio: float = Field(0.5, gt=0.0, le=1000.0, description="largest joint damping a passivity "
+                                      "controller adds, in units of its arm's smallest joint inertia over dt (an "
+                                      "explicit damper is stable below 2; 0.5 measured; 10 was the default with "
+                                      "the actuator ports)")
+    tdpa_local_share: float = Field(0.5, ge=0.0, le=1.0, description="share of a side's input energy "
                                     "a side may let out again itself; the rest of what it may let out entered on the other "
-                                    "side (0: the strict time-domain passivity network)")
+                                    "side (0: the strict time-domain passivity network, the default with the "
+                                    "actuator ports; 0.5 measured with the end ports)")
+    tdpa_controller: Literal["damping", "position"] = Field("position", description="what a passivity controller "
+                                                             "changes: 'damping' adds joint damping to the actuator's "
+                                                             "torque; 'position' lets the joint target slip toward the "
+                                                             "robot (damping where the slip cannot dissipate enough)")
+    tdpa_ports: Literal["actuators", "ends"] = Field("ends", description="the passivity network's ports: "
+                                                      "'actuators' (both arms' joint torque and velocity) or 'ends' "
+                                                      "(the hand and the object: the arms' kinetic energy and "
+                                                      "friction inside the network, observed from the actuators)")
+    tdpa_drift_s: float = Field(1.0, gt=0.0, le=1.0e6, description="time constant of the position-modifying "
+                                "controller's return to the commanded target, s, where the energy budget allows")
 
     def delays(self) -> tuple[float, float]:
         """(forward, backward) one-way delays, s."""

@@ -212,7 +212,8 @@ def build(sc: Scenario) -> Built:
         guard=GuardParams(max_joint_angle=float(sc.guard.max_joint_angle),
                           max_joint_speed=float(sc.guard.max_joint_speed)),
         tau_max_l=_torque_limit(sc.safety.leader_torque_max), tau_max_f=_torque_limit(sc.safety.follower_torque_max),
-        pc=passivity_params(sc.channel.passivity, sc.channel.tdpa_damping_ratio, sc.channel.tdpa_local_share),
+        pc=passivity_params(sc.channel.passivity, sc.channel.tdpa_damping_ratio, sc.channel.tdpa_local_share,
+                              sc.channel.tdpa_controller, sc.channel.tdpa_drift_s, sc.channel.tdpa_ports),
     )
     X_r0 = f_nom.fkine(qf0)
     state = make_state(P, ql0=ql0, qf0=qf0, op_state=operator_state(op), est_state=estimator_state(est, 0.0),
