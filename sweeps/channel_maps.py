@@ -1,6 +1,8 @@
 """Stability maps of the channel sweep (sweeps/channel-delay.toml) for docs/channel.md.
 
     python sweeps/channel_maps.py SWEEP_DIR [OUT_DIR]     # OUT_DIR default docs/img
+    python sweeps/channel_maps.py --by KEY SWEEP_DIR      # table only, one row per grid and KEY value
+                                                          # (sweeps/channel-layer.toml, channel-ratio.toml)
 
 Per grid (delay against one key) one PNG with four panels: the largest force (max of |F_e|
 and |F_h|, log colour) with the layer off and on, a cross where the variant is unstable;
@@ -42,12 +44,57 @@ def unstable(r) -> bool:
     return not (fmax <= F_LIMIT)
 
 
+def _least(rs) -> str:
+    v = [_f(r, "energy_min_J") for r in rs]
+    v = [x for x in v if math.isfinite(x)]
+    return f"{min(v):.2g}" if v else "-"
+
+
+def _order(x: str):
+    try:
+        return (0, float(x), "")
+    except ValueError:
+        return (1, 0.0, x)
+
+
+def by_table(key: str, d: Path) -> None:
+    """One row per grid (its second axis) and value of ``key``: unstable, ledger, worst force."""
+    rows = read_results(d)
+    print(f"| axis | {key} | variants | unstable | energy_min_J < -1e-6 | least energy_min_J, J | worst max force, N | "
+          "free-space RMS, mm (median / max) | shift in contact, mm (median) | steady force error, % (median) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for gi in sorted({r["grid"] for r in rows}):
+        grp = [r for r in rows if r["grid"] == gi]
+        axis = next((k for k in KEYS if len({str(r.get(k)) for r in grp}) > 1), "-")  # the grid's varied key
+        if len({str(r[key]) for r in grp}) < 2:
+            continue  # a grid that does not vary ``key``
+        for val in sorted({str(r[key]) for r in grp}, key=_order):
+            rs = [r for r in grp if str(r[key]) == val]
+            un = sum(unstable(r) for r in rs)
+            neg = sum(not (_f(r, "energy_min_J") >= -ENERGY_TOL) for r in rs)
+            worst = max(max(_f(r, "F_e_max_N"), _f(r, "F_h_max_N")) for r in rs)
+            e = np.array([_f(r, "position_error_free_rms_m") * 1e3 for r in rs])
+            e = e[np.isfinite(e)]
+            rms = f"{np.median(e):.2g} / {e.max():.2g}" if e.size else "-"
+            med = {}
+            for metric, scale in (("leader_follower_shift_contact_m", 1e3), ("force_error_steady_rel", 100.0)):
+                v = np.array([_f(r, metric) * scale for r in rs])
+                v = v[np.isfinite(v)]
+                med[metric] = f"{np.median(v):.3g}" if v.size else "-"
+            print(f"| {axis} | {val} | {len(rs)} | {un} | {neg} | {_least(rs)} | {worst:.3g} | {rms} | "
+                  f"{med['leader_follower_shift_contact_m']} | {med['force_error_steady_rel']} |")
+
+
 def main():
+    if sys.argv[1] == "--by":
+        by_table(sys.argv[2], Path(sys.argv[3]))
+        return
     d = Path(sys.argv[1])
     out = Path(sys.argv[2]) if len(sys.argv) > 2 else Path(__file__).resolve().parents[1] / "docs" / "img"
     rows = read_results(d)
-    lines = ["| axis | layer | variants | unstable | energy_min_J < -1e-6 | worst max force, N | shift price, mm (median / max) | force error price, % (median / max) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| axis | layer | variants | unstable | energy_min_J < -1e-6 | least energy_min_J, J | worst max force, N | "
+             "shift price, mm (median / max) | force error price, % (median / max) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     grids = sorted({r["grid"] for r in rows})  # the spec's groups, in its order: stiffness, kp, kh
     for gi, (key, (label, short)) in zip(grids, KEYS.items()):
         grp = [r for r in rows if r["grid"] == gi]
@@ -111,7 +158,7 @@ def main():
                 v = np.array(v)
                 v = v[np.isfinite(v)]
                 pr[metric] = f"{np.median(v):.2g} / {v.max():.2g}" if v.size else "-"
-            lines.append(f"| {key} | {pc} | {len(rs)} | {un} | {neg} | {worst:.3g} | "
+            lines.append(f"| {key} | {pc} | {len(rs)} | {un} | {neg} | {_least(rs)} | {worst:.3g} | "
                          f"{pr['leader_follower_shift_contact_undelayed_m']} | {pr['force_error_steady_rel']} |")
         print("wrote", p)
     print("\n".join(lines))

@@ -216,7 +216,7 @@ class LoopParams(NamedTuple):
     tau_max_l: np.ndarray = np.full(3, np.inf)
     tau_max_f: np.ndarray = np.full(3, np.inf)
     # the channel's time-domain passivity layer (blocks/passivity.py; off: observers only)
-    pc: PassivityParams = PassivityParams(False, 0.5, 0.5, True, 1.0, True)
+    pc: PassivityParams = PassivityParams(False, 1.0, 0.5, True, 1.0, True)
 
 
 class LoopState(NamedTuple):

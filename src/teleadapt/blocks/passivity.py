@@ -83,7 +83,7 @@ class PassivityParams(NamedTuple):
     ends: bool = False  # ports at the network's ends (hand, object), the arms' rigid bodies and friction inside
 
 
-def passivity_params(mode: str = "off", ratio: float = 0.5, share: float = 0.5, controller: str = "position",
+def passivity_params(mode: str = "off", ratio: float = 1.0, share: float = 0.5, controller: str = "position",
                      drift_s: float = 1.0, ports: str = "ends") -> PassivityParams:
     if mode not in ("off", "tdpa"):
         raise ValueError(f"channel.passivity: got {mode!r}, allowed 'off' or 'tdpa'")
