@@ -1,52 +1,53 @@
-"""Time-domain passivity layer on the channel's power ports (Ryu, Kwon, Hannaford 2004;
-Artigas, Ryu, Preusche, Hirzinger 2011: the time-domain passivity network; docs/channel.md).
+"""Time-domain passivity layer on the channel's network (Ryu, Kwon, Hannaford 2004; Artigas,
+Ryu, Preusche, Hirzinger 2011: the time-domain passivity network; Artigas, Ryu, Preusche 2010:
+position-modifying controllers of position-position architectures; docs/channel.md).
 
-The network is the channel with both controllers (the follower's reference, admittance
-included, and both joint controllers with their compensators); it is terminated on each
-side by a robot, then the hand or the object, which are passive. Its ports are the two
-robots' actuators, in joint space, with the robot's own gravity and Coriolis terms (the
-model-based ``h`` the controller adds, eq. 12/30) left to the robot:
+Two port choices (``ports``), both always observed:
 
-* power into the network at a side ``P = -(tau - h) . qd`` (W): the robot moving against
-  its controller gives energy to the network, the controller driving the robot takes it;
-  ``tau`` is the controller's torque before the passivity controller adds its damping.
-
-(A Cartesian port ``F . Xd`` with the force the controller renders at the tip is the same
-power, ``J^-T tau . J qd``; the follower's object port alone would not see the follower
-oscillating in free space, and a port with gravity would charge the follower's lifts
-to the operator.)
+* **end ports** (the default): the network is everything between the hand and the object, the
+  channel, both controllers and both arms; its ports are the hand, power into the network
+  ``F_h . Xd_l``, and the object, ``-F_e,measured . Xd_f`` (W). The hand and the object are
+  passive; the arms' inertia and friction are inside, so a heavy follower moving in free space
+  costs the network nothing, and what it owes the operator is what it gives the object;
+* **actuator ports** (the first layer): the network is the channel with both controllers, its
+  ports the arms' actuators, ``P = -(tau - h) . qd`` with ``h = C(q, qd) qd + g(q)`` the
+  model's bias the controller adds (eq. 12/30). The follower's own acceleration and friction
+  then leave the network, and a strict split starves it (docs/channel.md).
 
 Observer: per port two monotone sums, ``E_in`` (``P > 0``) and ``E_out`` (``P < 0``),
-``dE = P dt`` per tick. Each side sends its ``E_in`` with its packets; the other side sees
-it one (jittered, possibly lost: then held) delay late. Controller, per side: a side may let
-out a share ``s`` of what entered on its own side, the rest of what entered on the other
-side as it knows it, and what it dissipated itself:
+``dE = P dt`` per tick. Each side sends the ``E_in`` of the layer's ports with its packets; the
+other side sees it one (jittered, possibly lost: then held) delay late. Per side the budget:
+a side may let out a share ``s`` of what entered on its own side and the rest of what entered
+on the other side as it knows it,
 
-    E_out(n) <= s E_in_local(n) + (1 - s) E_in_remote(received) + D(n).
+    E_out(n) <= s E_in_local(n) + (1 - s) E_in_remote(received) [+ D(n) at the actuators].
 
-Summed over both sides, ``E_out <= E_in + D`` (a received ``E_in`` is an older value of a
-growing sum): the network with its controllers is passive. ``s = 0`` is the strict split of
-the time-domain passivity network (each side spends only what entered on the other). When
-the inequality would break by ``W``, the side adds the joint damping ``tau -= alpha qd``
-(impedance causality on both sides: velocity in, torque out) with
-``alpha = W / (dt |qd|^2)``, at most ``ratio * min_i M_ii / dt`` (a bound on the explicit
-damping; measured, 0.5 leaves the delay-unstable cases unbounded and 10 to 200 give the same
-runs: the controller dissipates only ``W``), and ``D += alpha |qd|^2 dt``. Off, the observers still run (the trace shows the energies) and
-nothing is changed.
+Summed over both sides, ``E_out <= E_in`` (a received ``E_in`` is an older value of a growing
+sum): the network is passive. At the actuators the observer sees the torque before the
+controller changes it, so what the controller took (``D``) is credited; at the ends it sees the
+flows after. With the end ports the controller acts one tick before the port sees the effect,
+so the excess ``W`` is forecast by this tick's outflow.
 
-**Position-modifying controller** (``controller = "position"``; after Artigas, Ryu, Preusche
-2010, the admittance-type passivity controller of position-position architectures, which
-modifies the position command instead of the actuator's torque): the part of the torque that
-is the servo's spring, ``s = M^ (K_p e + K_i int e)``, is what releases stored energy into
-the robot. Where ``W > 0`` and the spring does work on the robot (``S = s . qd > 0``), the
-side lets its joint target slip toward the robot by a fraction ``lam = min(1, W / (S dt))``
-of the error: the torque loses ``lam s`` this tick (``D += lam S dt``), and the slip is kept
-as an offset on the joint target (``e``, ``int e`` shrink by ``1 - lam`` for good), so the
-servo does not push back the next tick as it does against a damping. What the slip cannot
-dissipate (``S`` too small) the joint damping above takes. Drift compensation: the offset
-decays with the time constant ``drift_s`` only in ticks where the side's budget covers the
-energy the decay stores in the spring, ``dU = (M^ K_p e) . d_offset`` when positive; ``dU``
-is charged to the side's budget (``R``), so a return is paid from energy that entered.
+Controllers (``position``), for an excess ``W > 0``, in this order until ``W`` is met:
+
+1. the slip: the servo's spring torque ``s = M^ (K_p e + K_i int e)`` releases stored energy
+   where ``S = s . qd > 0``; the joint target slips toward the arm by ``lam = min(1, W / (S dt))``
+   of the error: the torque loses ``lam s``, and the slip is kept as an offset on the joint
+   target (``e``, ``int e`` shrink by ``1 - lam`` for good), so the servo does not push back the
+   next tick as it does against a damping;
+2. the rest of the active torque, ``a = tau - h + M^ K_v qd`` (feedforward, compensator,
+   ``J^T F``: all but the model's bias and the servo's damping of the arm's own velocity),
+   scaled down this tick where ``A = a . qd > 0``;
+3. joint damping ``tau -= alpha qd``, ``alpha = W / (dt |qd|^2)``, at most
+   ``ratio * min_i M_ii / dt`` (an explicit damper is stable below 2; measured 2 unstable).
+
+``controller = "damping"`` is step 3 alone (the first layer, with ``ratio`` 10). Every step
+adds what it took to ``D``. At the first tick the offset takes the whole error: a servo that
+starts away from its target (the leader, where the mapped follower is not) holds energy the
+network never received. Drift compensation: in ticks with a budget the offset decays with the
+time constant ``drift_s`` where the budget covers the energy that stores in the spring,
+``dU = (M^ K_p e) . d_offset`` when positive, which is charged to the side (``R``). Off, the
+observers still run (the trace shows the energies) and nothing is changed.
 
 State ``pc`` (``N_PC``,): see the ``PC_*`` indices.
 """
