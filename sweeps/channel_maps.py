@@ -7,8 +7,8 @@
 Per grid (delay against one key) one PNG with four panels: the largest force (max of |F_e|
 and |F_h|, log colour) with the layer off and on, a cross where the variant is unstable;
 and, with the layer on, what it costs against the same point without delay and without the
-layer: the shift between follower and the operator's own leader in contact, and the steady
-force error. Unstable: not run to the end with finite values, or a force above F_LIMIT.
+layer (no price where that point is itself unstable): the shift between follower and the
+operator's own leader in contact, and the steady force error. Unstable: not run to the end with finite values, or a force above F_LIMIT.
 Prints a summary table (markdown) for the docs.
 """
 
@@ -124,7 +124,7 @@ def main():
                 r0 = cell.get((0.0, y, "off"))
                 for j, dl in enumerate(delays):
                     r = cell.get((dl, y, "tdpa"))
-                    if r is not None and r0 is not None and not unstable(r):
+                    if r is not None and r0 is not None and not unstable(r) and not unstable(r0):
                         M[i, j] = (_f(r, metric) - _f(r0, metric)) * scale
             im = ax.imshow(M, origin="lower", aspect="auto", cmap="magma")
             for i in range(len(ys)):
@@ -153,7 +153,7 @@ def main():
                 v = []
                 for r in rs:
                     r0 = cell.get((0.0, float(r[key]), "off"))
-                    if not unstable(r):
+                    if not unstable(r) and r0 is not None and not unstable(r0):
                         v.append((_f(r, metric) - _f(r0, metric)) * scale)
                 v = np.array(v)
                 v = v[np.isfinite(v)]
