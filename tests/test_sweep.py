@@ -168,6 +168,20 @@ values = [500.0, -5.0, 800.0]
     assert not out.exists()
 
 
+def test_set_option_adds_to_the_specs_set(tmp_path):
+    """``--set`` adds to the spec's [set]: the same row as the [set] line, a bad value refused by name."""
+    spec = tmp_path / "one.toml"
+    spec.write_text('base = "paper-ideal-object1"\n[set]\nduration = 1.0\n[vary."objects.0.stiffness"]\n'
+                    "values = [800.0]\n")
+    r = runner.invoke(app, ["sweep", str(spec), "--out", str(tmp_path / "a"), "--workers", "1", "--quiet",
+                            "--set", "duration=0.5", "--set", "channel.delay_s=0.01"])
+    assert r.exit_code == 0, r.output
+    (row,) = read_results(tmp_path / "a")
+    assert row["ticks"] == 500 and row["delay_seen_round_trip_mean_s"] > 0.0
+    r = runner.invoke(app, ["sweep", str(spec), "--out", str(tmp_path / "b"), "--set", "channel.passivity=wave"])
+    assert r.exit_code == 2 and "channel.passivity" in _flat(r.output) and not (tmp_path / "b").exists()
+
+
 def test_pivot_worst_over_other_keys():
     rows = [
         {"a": 1.0, "b": True, "m": 0.5, "health": "ok"},

@@ -155,7 +155,7 @@ SCALARS = (
     ("delay_bwd", "s", "age of the backward packet in use (delay seen this tick)"),
     ("E_end_l", "J", "passivity observer, leader end port (the hand): energy into the network, sum of F_h . Xd_l dt"),
     ("E_end_f", "J", "passivity observer, follower end port (the object): energy into the network, sum of "
-     "-F_e,measured . Xd_f dt"),
+     "-F_e,measured . Xd_f dt over the axes in contact"),
 )
 
 
@@ -216,7 +216,7 @@ class LoopParams(NamedTuple):
     tau_max_l: np.ndarray = np.full(3, np.inf)
     tau_max_f: np.ndarray = np.full(3, np.inf)
     # the channel's time-domain passivity layer (blocks/passivity.py; off: observers only)
-    pc: PassivityParams = PassivityParams(False, 1.0, 0.5, True, 1.0, True)
+    pc: PassivityParams = PassivityParams(False, 0.5, 0.5, True, 1.0, True)
 
 
 class LoopState(NamedTuple):
@@ -476,14 +476,23 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                      f_e, f_ed, f_edd, f_ei, f_ffv, f_Phi, f_nnin)
         torque_kernel(f_nom, f_nnp, f_nns, f_nnin, f_Phi, f_uN, f_ffv, f_e, f_ed, f_ei, f_kp, f_kv, f_ki,
                       f_acc, f_qd, f_wk, f_M, f_h, f_J, F_em, f_tau)
-        # the force safety layer at the torque (issue 12, blocks/reference), the follower
-        # port's passivity observer and controller (blocks/passivity), then the actuator's
-        # limit (issue 12; off by default)
-        if flim_on:
+        # the follower port's passivity observer and controller (blocks/passivity) and the force
+        # safety layer at the torque (issue 12, blocks/reference), then the actuator's limit
+        # (issue 12; off by default). With the end ports the safety layer acts last, so that no
+        # passivity controller scales its push-back away; the actuator ports' observer needs
+        # the final torque, so there (and with the layer off) it acts first.
+        if flim_on and not (pp.on and pp.ends):
             force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J,
                                f_tau, f_ei, f_e, dt, F_lim)
+        # the object port: the measured force on the axes in contact (a noisy reading in free
+        # space is no flow: 0.3 N of noise at the follower's speed read as 70 mJ in 13 s)
+        for i in range(3):
+            f_tmp2[i] = F_em[i] if r_mode[i] != 0.0 else 0.0
         sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_END_F, PC_D_F, PC_OFF_F, PC_R_F, f_eout[0], f_tau, f_h, f_qd,
-                                 f_M, f_e, f_ei, f_kp, f_kv, f_ki, F_em, f_Xd, -1.0, dt)
+                                 f_M, f_e, f_ei, f_kp, f_kv, f_ki, f_uN, f_tmp2, f_Xd, -1.0, dt)
+        if flim_on and pp.on and pp.ends:
+            force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J,
+                               f_tau, f_ei, f_e, dt, F_lim)
         _saturate(f_tau, tmax_f)
         # 7. backward channel, then the inverse of eq. 9
         for i in range(3):
@@ -503,7 +512,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         torque_kernel(l_nom, l_nnp, l_nns, l_nnin, l_Phi, l_uN, l_ffv, l_e, l_ed, l_ei, l_kp, l_kv, l_ki,
                       l_acc, l_qd, l_wk, l_M, l_h, l_J, F_h, l_tau)
         sc[SC.alpha_l] = side_pc(pp, pcs, PC_EIN_L, PC_END_L, PC_D_L, PC_OFF_L, PC_R_L, b_eout[0], l_tau, l_h, l_qd,
-                                 l_M, l_e, l_ei, l_kp, l_kv, l_ki, F_h, l_Xd, 1.0, dt)
+                                 l_M, l_e, l_ei, l_kp, l_kv, l_ki, l_uN, F_h, l_Xd, 1.0, dt)
         _saturate(l_tau, tmax_l)
         # 9. both plants over the tick with the control held, semi-implicit Euler sub-steps:
         # the hand, the objects and the stops are physics, re-evaluated at every sub-step

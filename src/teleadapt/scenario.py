@@ -396,10 +396,11 @@ class Channel(_M):
     passivity: Literal["off", "tdpa"] = Field("off", description="time-domain passivity layer on the channel's "
                                               "power ports: 'off' (observers only) or 'tdpa' (observers and "
                                               "passivity controllers)")
-    tdpa_damping_ratio: float = Field(1.0, gt=0.0, le=1000.0, description="largest joint damping a passivity "
+    tdpa_damping_ratio: float = Field(0.5, gt=0.0, le=1000.0, description="largest joint damping a passivity "
                                       "controller adds, in units of its arm's smallest joint inertia over dt (an "
-                                      "explicit damper is stable below 2; 10 was the default with the actuator "
-                                      "ports and joint damping)")
+                                      "explicit damper reverses the velocity within a tick above 1 and is "
+                                      "unstable above 2; measured: 1 let a 500 Hz limit cycle grow, 2 unstable; "
+                                      "10 was the default with the actuator ports and joint damping)")
     tdpa_local_share: float = Field(0.5, ge=0.0, le=1.0, description="share of a side's input energy "
                                     "a side may let out again itself; the rest of what it may let out entered on the other "
                                     "side (0: the strict time-domain passivity network, the default with the "

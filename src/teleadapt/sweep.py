@@ -1126,6 +1126,8 @@ def register(app, console) -> None:
                                                         help="Run nothing: redraw the figures and report of the "
                                                              "sweep in this folder.")] = None,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar, no summary.")] = False,
+        sets: Annotated[list[str] | None, typer.Option("--set", help="Add KEY=VALUE to the spec's [set] (dotted "
+                                                       "keys, TOML values), e.g. --set channel.passivity=tdpa.")] = None,
     ) -> None:
         """Run a sweep (the command's help is above)."""
         if redraw_dir is not None:
@@ -1141,14 +1143,24 @@ def register(app, console) -> None:
         if spec is None:
             typer.echo("error: give a SPEC (teleadapt sweeps lists the embedded ones) or --redraw DIR", err=True)
             raise typer.Exit(2)
+        from teleadapt.scenario import ScenarioError
+
         try:
-            p = plan(spec)
-        except SweepError as e:
+            if sets:
+                from teleadapt.cli import _parse_sets
+
+                s, folder = load_spec(spec)
+                s = s.model_copy(update={"set": {**s.set, **_parse_sets(sets)}})
+                p = plan(s, folder=folder)
+            else:
+                p = plan(spec)
+        except (SweepError, ScenarioError) as e:
             typer.echo(f"error: {e}", err=True)
             raise typer.Exit(2) from None
         out = out or Path("teleadapt-out") / f"sweep-{p.spec.name}"
         cmd = " ".join(["teleadapt sweep", spec, f"--out {out}"] + ([f"--workers {workers}"] if workers else [])
-                       + ([f"--scheduler {scheduler}"] if scheduler else []) + (["--resume"] if resume else []))
+                       + ([f"--scheduler {scheduler}"] if scheduler else []) + (["--resume"] if resume else [])
+                       + [f"--set '{x}'" for x in sets or []])
         display = None if quiet else _Display(console, p.spec.name)
         try:
             result = run_sweep(p, out, workers=workers, scheduler=scheduler, resume=resume, force=force,

@@ -6,7 +6,8 @@ Two port choices (``ports``), both always observed:
 
 * **end ports** (the default): the network is everything between the hand and the object, the
   channel, both controllers and both arms; its ports are the hand, power into the network
-  ``F_h . Xd_l``, and the object, ``-F_e,measured . Xd_f`` (W). The hand and the object are
+  ``F_h . Xd_l``, and the object, ``-F_e,measured . Xd_f`` on the axes the contact logic holds in
+  contact (the loop passes the masked force; a noisy reading in free space is no flow) (W). The hand and the object are
   passive; the arms' inertia and friction are inside, so a heavy follower moving in free space
   costs the network nothing, and what it owes the operator is what it gives the object;
 * **actuator ports** (the first layer): the network is the channel with both controllers, its
@@ -35,11 +36,16 @@ Controllers (``position``), for an excess ``W > 0``, in this order until ``W`` i
    of the error: the torque loses ``lam s``, and the slip is kept as an offset on the joint
    target (``e``, ``int e`` shrink by ``1 - lam`` for good), so the servo does not push back the
    next tick as it does against a damping;
-2. the rest of the active torque, ``a = tau - h + M^ K_v qd`` (feedforward, compensator,
-   ``J^T F``: all but the model's bias and the servo's damping of the arm's own velocity),
-   scaled down this tick where ``A = a . qd > 0``;
+2. the rest of the active torque, ``a = tau - h - M^ u_N + M^ K_v qd`` (the target's
+   feedforward and velocity, ``J^T F``: all but the model's bias, the compensator's correction
+   of it and the servo's damping of the arm's own velocity), scaled down this tick where
+   ``A = a . qd > 0``;
 3. joint damping ``tau -= alpha qd``, ``alpha = W / (dt |qd|^2)``, at most
-   ``ratio * min_i M_ii / dt`` (an explicit damper is stable below 2; measured 2 unstable).
+   ``ratio * min_i M_ii / dt`` (an explicit damper reverses the velocity within a tick above 1
+   and is unstable above 2; measured: 1 let a 500 Hz limit cycle grow, 2 unstable; 0.5).
+
+With the end ports the slip, which is for good, acts only in ticks where energy flows out at
+the port.
 
 ``controller = "damping"`` is step 3 alone (the first layer, with ``ratio`` 10). Every step
 adds what it took to ``D``. At the first tick the offset takes the whole error: a servo that
@@ -84,7 +90,7 @@ class PassivityParams(NamedTuple):
     ends: bool = False  # ports at the network's ends (hand, object), the arms' rigid bodies and friction inside
 
 
-def passivity_params(mode: str = "off", ratio: float = 1.0, share: float = 0.5, controller: str = "position",
+def passivity_params(mode: str = "off", ratio: float = 0.5, share: float = 0.5, controller: str = "position",
                      drift_s: float = 1.0, ports: str = "ends") -> PassivityParams:
     if mode not in ("off", "tdpa"):
         raise ValueError(f"channel.passivity: got {mode!r}, allowed 'off' or 'tdpa'")
@@ -118,7 +124,7 @@ def apply_target_offset(pp, pc, i_off, q_t, q, first):
 
 
 @njit(cache=True)
-def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, ei, kp, kv, ki, Fp, Vp, sgn, dt):
+def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, ei, kp, kv, ki, uN, Fp, Vp, sgn, dt):
     """One side's observer and passivity controller; returns the damping added (N m s/rad).
 
     ``e``, ``ei`` (the servo's error and its integral) and ``kp``, ``ki`` are read, and ``e``,
@@ -153,8 +159,12 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
         # the actuator ports see the torque before the controller: credit what it took
         i_in = i_act
         W = pc[i_in + 1] - pp.share * pc[i_in] - (1.0 - pp.share) * remote_in + pc[i_r] - pc[i_d]
+    W0 = W
+    # the slip is for good: only while energy flows out at the port. Slipping on an old excess
+    # while the arm moved benignly let a sagging follower's target slip, bounce by bounce, down
+    # into the object (a 10 kg tool without its compensator: 772 N)
+    slip = not (pp.ends and Pe >= 0.0)
     if pp.position:
-        W0 = W
         # 1. the slip: the servo's spring torque s = M^ (K_p e + K_i int e), its power S = s . qd
         p0 = kp[0] * e[0] + ki[0] * ei[0]
         p1 = kp[1] * e[1] + ki[1] * ei[1]
@@ -163,7 +173,7 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
         s1 = M[1, 0] * p0 + M[1, 1] * p1 + M[1, 2] * p2
         s2 = M[2, 0] * p0 + M[2, 1] * p1 + M[2, 2] * p2
         S = s0 * qd[0] + s1 * qd[1] + s2 * qd[2]
-        if W > 0.0 and S > 0.0:
+        if slip and W > 0.0 and S > 0.0:
             lam = W / (S * dt)
             if lam > 1.0:
                 lam = 1.0
@@ -178,11 +188,14 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
             W -= lam * S * dt
         if W > 0.0:
             # 2. what the slip could not take: the rest of the controller's active torque,
-            # a = tau - h + M^ K_v qd (all but the model's bias and the servo's damping of the
-            # arm's own velocity: feedforward, compensator, J^T F), scaled down this tick only
-            d0 = kv[0] * qd[0]
-            d1 = kv[1] * qd[1]
-            d2 = kv[2] * qd[2]
+            # a = tau - h - M^ u_N + M^ K_v qd (all but the model's bias, the compensator's
+            # correction of it and the servo's damping of the arm's own velocity: the target's
+            # feedforward and velocity, J^T F), scaled down this tick only. The compensators
+            # hold what the models lack: with theirs scaled away, the perturbed leader dropped
+            # and a 10 kg tool pressed its object with 61.7 N (5.2 N with them kept)
+            d0 = kv[0] * qd[0] - uN[0]
+            d1 = kv[1] * qd[1] - uN[1]
+            d2 = kv[2] * qd[2] - uN[2]
             a0 = tau[0] - h[0] + M[0, 0] * d0 + M[0, 1] * d1 + M[0, 2] * d2
             a1 = tau[1] - h[1] + M[1, 0] * d0 + M[1, 1] * d1 + M[1, 2] * d2
             a2 = tau[2] - h[2] + M[2, 0] * d0 + M[2, 1] * d1 + M[2, 2] * d2
