@@ -126,8 +126,8 @@ def test_the_robust_rule_bounds_the_force_of_a_delay_destabilised_loop_and_the_l
     2026-12-17; now the follower, swinging up to 60 mm ahead of its delayed reference, is held to
     the approach speed and does not reach the object in 7 s), but the loop still generates energy
     (-17 J at the actuators, -8.4 J at the ends) and the operator meets 58 N; with the passivity
-    layer on it is bounded, reaches the object, and its ledger holds to -0.14 mJ (measured;
-    docs/channel.md: the controller acts at the actuators one tick before the ports see it).
+    layer on it is bounded, reaches the object, and its ledger holds to -0.68 mJ (measured;
+    docs/channel.md: the stiff leader's limit cycle against the hand lets energy out within ticks).
     Unstable as in the maps (docs/channel.md): a force above ten times the 2 N push."""
     sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0})
     off = compute_metrics(simulate(sc))
@@ -142,7 +142,7 @@ def test_the_layer_keeps_a_delay_destabilised_loop_bounded(obj1):
     """100 ms each way with a stiff leader (K_p = 10 000), the paper's contact rule (no force
     safety layer): unbounded without the layer (25 kN); bounded with the default layer (end
     ports, the position-modifying controller), which keeps the follower on the leader in free
-    space (< 2 mm RMS; measured 0.65 mm) and its ledger to -0.14 mJ; bounded also with the
+    space (< 2 mm RMS; measured 1.1 mm) and its ledger to -0.68 mJ; bounded also with the
     first layer (actuator ports, joint damping, strict split: explicit keys), whose dissipation
     is the damping it recorded and whose ledger holds exactly, at 30 mm of free-space error."""
     sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0,
