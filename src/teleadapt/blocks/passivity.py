@@ -127,8 +127,10 @@ def apply_target_offset(pp, pc, i_off, q_t, q, first):
 def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, ei, kp, kv, ki, uN, Fp, Vp, sgn, dt):
     """One side's observer and passivity controller; returns the damping added (N m s/rad).
 
-    ``e``, ``ei`` (the servo's error and its integral) and ``kp``, ``ki`` are read, and ``e``,
-    ``ei`` shrunk, only by the position-modifying controller."""
+    ``e``, ``ei`` (the servo's error and its integral), the gains and ``uN`` (the compensator's
+    output) are read, and ``e``, ``ei`` shrunk, only by the position-modifying controller; ``Fp``,
+    ``Vp`` are the end port's force and velocity, ``sgn`` the sign that makes ``sgn Fp . Vp`` the
+    power into the network (leader +1, the hand's force; follower -1, the force on the object)."""
     n = tau.shape[0]
     P = 0.0
     for i in range(n):
@@ -192,7 +194,7 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
             # correction of it and the servo's damping of the arm's own velocity: the target's
             # feedforward and velocity, J^T F), scaled down this tick only. The compensators
             # hold what the models lack: with theirs scaled away, the perturbed leader dropped
-            # and a 10 kg tool pressed its object with 61.7 N (5.2 N with them kept)
+            # and a 10 kg tool pressed its object with 61.7 N (4.9 N with them kept)
             d0 = kv[0] * qd[0] - uN[0]
             d1 = kv[1] * qd[1] - uN[1]
             d2 = kv[2] * qd[2] - uN[2]
