@@ -470,3 +470,27 @@ def test_a_slow_approach_keeps_its_light_touch_while_the_operator_advances():
     t = np.asarray(tr["t"])
     inside = (t >= c2["t_start_s"]) & (t < c2["t_start_s"] + c2["duration_s"])
     assert np.mean(np.asarray(tr["F_e"])[inside, 0] > 0.0) > 0.9  # pressing, not waiting off the surface
+
+
+def test_actuator_limits_hold_the_omnis_tip_force_and_the_pumas_joint_torques():
+    """``safety.leader_force_max``: the force the Omni's command renders at the stylus,
+    ``J^-T tau_l`` (J of the robot model at the state the controller saw), stays within the
+    rating at every tick (the paper's object-1 case commands up to 8.3 N at the start without it);
+    ``safety.follower_torque_max`` clips each PUMA joint command."""
+    from teleadapt.scenario import load_scenario
+    from teleadapt.sim import models, simulate
+
+    sc = load_scenario("paper-ideal-object1").override({"duration": 3.0})
+    arm = models(sc)["leader_nominal"]
+
+    def tip(tr):
+        q = np.concatenate([np.asarray(sc.leader.q0, float)[None], tr["q_l"][:-1]])
+        return np.array([np.linalg.norm(np.linalg.solve(arm.jacob0(q[k]).T, tr["tau_l"][k])) for k in range(len(q))])
+
+    free = tip(simulate(sc))
+    assert free.max() > 5.0
+    tr = simulate(sc.override({"safety.leader_force_max": 3.3, "safety.follower_torque_max": [40.0, 20.0, 40.0]}))
+    F = tip(tr)
+    assert F.max() <= 3.3 * (1 + 1e-9) and F.max() > 3.2  # the start's pull reaches the rating
+    tf = np.abs(tr["tau_f"]).max(axis=0)  # joint 2 holds the arm against gravity with 24-28 N m
+    assert tf[1] == 20.0 and tf[0] < 40.0 and tf[2] < 40.0

@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit
 
 from teleadapt.blocks.channel import ChannelParams, ChannelState, channel_kernel
+from teleadapt.blocks.controller import solve3_damped
 from teleadapt.blocks.environment import EnvironmentParams, environment_force
 from teleadapt.blocks.mapping import MappingParams, map_follower_packet, map_leader_packet
 from teleadapt.blocks.passivity import (
@@ -215,6 +216,8 @@ class LoopParams(NamedTuple):
     # actuator limits (issue 12): |tau_i| of each arm's joint torque command, N m (inf: none)
     tau_max_l: np.ndarray = np.full(3, np.inf)
     tau_max_f: np.ndarray = np.full(3, np.inf)
+    # the leader's tip force limit (issue 12): |J^-T tau_l|, N (inf: none)
+    force_max_l: float = np.inf
     # the channel's time-domain passivity layer (blocks/passivity.py; off: observers only)
     pc: PassivityParams = PassivityParams(False, 0.5, 0.5, True, 1.0, True)
 
@@ -312,6 +315,26 @@ def _saturate(tau, tmax):
 
 
 @njit(cache=True)
+def _limit_tip_force(tau, J, JT, fmax, det_min, lam_max, F):
+    """The force a joint torque command renders at the tip, ``F = J^-T tau``, kept within
+    ``|F| <= fmax`` by scaling the whole command (its direction stays); ``JT``, ``F`` scratch.
+
+    A haptic device's force rating is at its tip (the Omni: 3.3 N peak), and its motors' torque
+    includes the gravity compensation, so the whole command counts."""
+    if not fmax < np.inf:
+        return
+    for i in range(3):
+        for j in range(3):
+            JT[i, j] = J[j, i]
+    solve3_damped(JT, tau, det_min, lam_max, F)
+    n = np.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2])
+    if n > fmax:
+        k = fmax / n
+        for i in range(3):
+            tau[i] *= k
+
+
+@njit(cache=True)
 def _diverged(g, ql, qdl, qf, qdf):
     """A non-finite joint state, or one so far out that it can only be a diverging loop."""
     for i in range(3):
@@ -383,7 +406,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     Xdd_b = rates[1]
     sen = S.sensor
     sen_rng, sen_spare, sen_tare = sen.rng, sen.spare, sen.tare
-    tmax_l, tmax_f = P.tau_max_l, P.tau_max_f
+    tmax_l, tmax_f, fmax_l = P.tau_max_l, P.tau_max_f, P.force_max_l
     # leader (l_) and follower (f_): parameters, then state
     lp = P.leader
     l_nom, l_pl, l_same, l_ext = lp.nominal, lp.plant, lp.plant_is_nominal, lp.external
@@ -513,6 +536,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                       l_acc, l_qd, l_wk, l_M, l_h, l_J, F_h, l_tau)
         sc[SC.alpha_l] = side_pc(pp, pcs, PC_EIN_L, PC_END_L, PC_D_L, PC_OFF_L, PC_R_L, b_eout[0], l_tau, l_h, l_qd,
                                  l_M, l_e, l_ei, l_kp, l_kv, l_ki, l_uN, F_h, l_Xd, 1.0, dt)
+        _limit_tip_force(l_tau, l_J, l_Jt, fmax_l, l_dmin, l_lmax, l_tmp)  # the Omni's force rating
         _saturate(l_tau, tmax_l)
         # 9. both plants over the tick with the control held, semi-implicit Euler sub-steps:
         # the hand, the objects and the stops are physics, re-evaluated at every sub-step

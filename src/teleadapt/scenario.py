@@ -359,6 +359,7 @@ class Safety(_M):
     force_damping: float = Field(3000.0, ge=0.0, le=1e6, description="that limit's damper on the follower's speed into the object while the force is over the limit, N s/m: it takes an impact's energy out (a bounce otherwise comes back as a new impact)")
     follower_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each PUMA560 joint command, N m (0: none; one number or joints 1-3)")
     leader_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each Omni joint command, N m (0: none; one number or joints 1-3)")
+    leader_force_max: float = Field(0.0, ge=0.0, le=1e3, description="limit of the force the Omni's joint torque command renders at the stylus, |J^-T tau|, N (0: none; the PHANTOM Omni's rating: 3.3 N peak, 0.88 N continuous); the command is scaled, its direction kept")
 
 
 class ChannelDirection(_M):
