@@ -457,6 +457,11 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     pp = P.pc
     pc_l = PC_END_L if pp.ends else PC_EIN_L
     pc_f = PC_END_F if pp.ends else PC_EIN_F
+    # the torque-level force limit acts after the follower's passivity controller with the end
+    # ports on (so that no controller scales its push-back away), before it otherwise (the
+    # actuator ports' observer needs the final torque)
+    flim_last = flim_on and pp.on and pp.ends
+    flim_first = flim_on and not flim_last
     sen_p = P.sensor
     guard = P.guard
     ext_intent = P.external_intent
@@ -500,11 +505,9 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         torque_kernel(f_nom, f_nnp, f_nns, f_nnin, f_Phi, f_uN, f_ffv, f_e, f_ed, f_ei, f_kp, f_kv, f_ki,
                       f_acc, f_qd, f_wk, f_M, f_h, f_J, F_em, f_tau)
         # the follower port's passivity observer and controller (blocks/passivity) and the force
-        # safety layer at the torque (issue 12, blocks/reference), then the actuator's limit
-        # (issue 12; off by default). With the end ports the safety layer acts last, so that no
-        # passivity controller scales its push-back away; the actuator ports' observer needs
-        # the final torque, so there (and with the layer off) it acts first.
-        if flim_on and not (pp.on and pp.ends):
+        # safety layer at the torque (issue 12, blocks/reference; its order: flim_first/last),
+        # then the actuator's limit (issue 12; off by default)
+        if flim_first:
             force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J,
                                f_tau, f_ei, f_e, dt, F_lim)
         # the object port: the measured force on the axes in contact (a noisy reading in free
@@ -513,7 +516,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
             f_tmp2[i] = F_em[i] if r_mode[i] != 0.0 else 0.0
         sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_END_F, PC_D_F, PC_OFF_F, PC_R_F, f_eout[0], f_tau, f_h, f_qd,
                                  f_M, f_e, f_ei, f_kp, f_kv, f_ki, f_uN, f_tmp2, f_Xd, -1.0, dt)
-        if flim_on and pp.on and pp.ends:
+        if flim_last:
             force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J,
                                f_tau, f_ei, f_e, dt, F_lim)
         _saturate(f_tau, tmax_f)

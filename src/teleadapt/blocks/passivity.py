@@ -123,6 +123,20 @@ def apply_target_offset(pp, pc, i_off, q_t, q, first):
             q_t[i] += pc[i_off + i]
 
 
+@njit(cache=True, inline="always")
+def _take(tau, x0, x1, x2, X, W, dt, pc, i_d):
+    """Take the share ``f = min(1, W / (X dt))`` of the torque part ``x`` (its power ``X > 0``)
+    out of ``tau`` and credit it to ``D``; returns ``(f, W - f X dt)``."""
+    f = W / (X * dt)
+    if f > 1.0:
+        f = 1.0
+    tau[0] -= f * x0
+    tau[1] -= f * x1
+    tau[2] -= f * x2
+    pc[i_d] += f * X * dt
+    return f, W - f * X * dt
+
+
 @njit(cache=True)
 def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, ei, kp, kv, ki, uN, Fp, Vp, sgn, dt):
     """One side's observer and passivity controller; returns the damping added (N m s/rad).
@@ -176,18 +190,11 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
         s2 = M[2, 0] * p0 + M[2, 1] * p1 + M[2, 2] * p2
         S = s0 * qd[0] + s1 * qd[1] + s2 * qd[2]
         if slip and W > 0.0 and S > 0.0:
-            lam = W / (S * dt)
-            if lam > 1.0:
-                lam = 1.0
-            tau[0] -= lam * s0
-            tau[1] -= lam * s1
-            tau[2] -= lam * s2
+            lam, W = _take(tau, s0, s1, s2, S, W, dt, pc, i_d)
             for i in range(3):
                 pc[i_off + i] -= lam * e[i]
                 e[i] *= 1.0 - lam
                 ei[i] *= 1.0 - lam
-            pc[i_d] += lam * S * dt
-            W -= lam * S * dt
         if W > 0.0:
             # 2. what the slip could not take: the rest of the controller's active torque,
             # a = tau - h - M^ u_N + M^ K_v qd (all but the model's bias, the compensator's
@@ -203,14 +210,7 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
             a2 = tau[2] - h[2] + M[2, 0] * d0 + M[2, 1] * d1 + M[2, 2] * d2
             A = a0 * qd[0] + a1 * qd[1] + a2 * qd[2]
             if A > 0.0:
-                mu = W / (A * dt)
-                if mu > 1.0:
-                    mu = 1.0
-                tau[0] -= mu * a0
-                tau[1] -= mu * a1
-                tau[2] -= mu * a2
-                pc[i_d] += mu * A * dt
-                W -= mu * A * dt
+                _, W = _take(tau, a0, a1, a2, A, W, dt, pc, i_d)
         if W0 < 0.0:
             # drift compensation: the offset returns where the budget pays for the spring's energy
             c = dt / pp.drift_s
