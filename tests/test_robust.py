@@ -353,7 +353,7 @@ def test_torque_level_force_limit_law():
     """One tick of blocks.reference.force_limit_torque against its docstring's law, by hand:
     over the limit (P, damper, integral), pressing below it (the integral unwinds), lifted off
     (the integral holds back, decaying over 1 s), and the PID integral held while it acts."""
-    from teleadapt.blocks.reference import force_limit_torque
+    from teleadapt.blocks.reference import _FORCE_LIMIT_SHARE, force_limit_torque
     from teleadapt.blocks.selection import selection_params
 
     sp = selection_params(max_force=12.0, force_gain=1.5, force_rate=20.0, force_damping=800.0)
@@ -362,7 +362,7 @@ def test_torque_level_force_limit_law():
     has = np.array([True, False, False])
     J = np.array([[0.2, -0.1, 0.05], [0.3, 0.4, 0.0], [0.0, 0.1, 0.6]])
     rob = np.zeros((3, 15))
-    rob[:, 12] = 5.0 / 0.97  # the reference layer's limit; the torque layer holds 0.97 of it: 5 N
+    rob[:, 12] = 5.0 / _FORCE_LIMIT_SHARE  # the reference layer's limit; the torque layer holds 0.90 of it: 5 N
     e = np.array([0.01, -0.02, 0.03])
     push = np.zeros(3)
 
@@ -494,3 +494,56 @@ def test_actuator_limits_hold_the_omnis_tip_force_and_the_pumas_joint_torques():
     assert F.max() <= 3.3 * (1 + 1e-9) and F.max() > 3.2  # the start's pull reaches the rating
     tf = np.abs(tr["tau_f"]).max(axis=0)  # joint 2 holds the arm against gravity with 24-28 N m
     assert tf[1] == 20.0 and tf[0] < 40.0 and tf[2] < 40.0
+
+
+def test_the_omnis_continuous_rating_holds_its_heat_state_and_a_held_force():
+    """``safety.leader_force_continuous``: the heat state ``heat_l`` is the rendered tip force's
+    square low-passed (``H += (|F|^2 - H) dt / tau``, recomputed here from ``tau_l`` through the
+    model's ``J^-T``); at every tick the stylus force is within the derated peak,
+    ``sqrt(3.3^2 - (3.3^2 - 0.88^2) min(H / 0.88^2, 1))``; with a 2 N push held for 4 s (heat time
+    constant 0.5 s) the heat settles at the rating's square and the force at 0.88 N. Bursts up
+    to the 3.3 N peak stay allowed while cold."""
+    from teleadapt.scenario import load_scenario
+    from teleadapt.sim import models, simulate
+
+    sc = load_scenario("paper-ideal-object1").override(
+        {"duration": 9.0, "safety.leader_force_max": 3.3, "safety.leader_force_continuous": 0.88,
+         "safety.leader_heat_tau_s": 0.5})
+    arm = models(sc)["leader_nominal"]
+    tr = simulate(sc)
+    q = np.concatenate([np.asarray(sc.leader.q0, float)[None], tr["q_l"][:-1]])
+    F = np.array([np.linalg.norm(np.linalg.solve(arm.jacob0(q[k]).T, tr["tau_l"][k])) for k in range(len(q))])
+    H = tr["heat_l"]
+    c = sc.dt / 0.5
+    H_prev = np.concatenate([[0.0], H[:-1]])
+    np.testing.assert_allclose(H, H_prev + (F ** 2 - H_prev) * c, rtol=1e-9, atol=1e-12)
+    lim = np.sqrt(3.3 ** 2 - (3.3 ** 2 - 0.88 ** 2) * np.minimum(H_prev / 0.88 ** 2, 1.0))  # the derating
+    assert np.all(F <= lim * (1 + 1e-9))
+    held = (tr.t >= 6.0) & (tr.t < 8.0)  # the push (2 N) held: the motors at the rating
+    assert np.linalg.norm(tr["F_h"][held], axis=1).min() > 1.5
+    np.testing.assert_allclose(F[held], 0.88, rtol=1e-3)
+    assert F[H_prev < 0.1].max() > 3.2  # cold, the start's pull reaches the peak rating
+    assert H.max() <= 0.88 ** 2 * (1 + 1e-9)  # the heat never passes the rating's square
+
+
+def test_a_clipped_command_does_not_wind_up_the_pid_integral():
+    """Anti-windup: in every tick whose command an actuator limit clips (the PUMA's joint torque,
+    the Omni's tip force), the PID integral of eq. 11 / 29 keeps its value; without a limit it
+    grows by ``e dt`` each tick."""
+    from teleadapt.loop import N_REC, advance
+    from teleadapt.scenario import load_scenario
+    from teleadapt.sim import build
+
+    def integrals(override, n=50):
+        b = build(load_scenario("paper-ideal-object1").override({"duration": 1.0, **override}))
+        rec = np.full((n, N_REC), np.nan)
+        advance(b.params, b.state, rec, 5, 1, 0)  # a few ticks: the errors are non-zero
+        ei_f, ei_l = b.state.follower.ei.copy(), b.state.leader.ei.copy()
+        advance(b.params, b.state, rec, 20, 1, 0)
+        return ei_f, b.state.follower.ei.copy(), ei_l, b.state.leader.ei.copy()
+
+    f0, f1, l0, l1 = integrals({})
+    assert np.abs(f1 - f0).max() > 1e-9 and np.abs(l1 - l0).max() > 1e-9
+    f0, f1, l0, l1 = integrals({"safety.follower_torque_max": 1.0, "safety.leader_force_max": 0.01})
+    np.testing.assert_allclose(f1, f0, rtol=0, atol=1e-14)  # (a + e dt) - e dt: rounding only
+    np.testing.assert_allclose(l1, l0, rtol=0, atol=1e-14)

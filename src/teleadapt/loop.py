@@ -157,6 +157,8 @@ SCALARS = (
     ("E_end_l", "J", "passivity observer, leader end port (the hand): energy into the network, sum of F_h . Xd_l dt"),
     ("E_end_f", "J", "passivity observer, follower end port (the object): energy into the network, sum of "
      "-F_e,measured . Xd_f dt over the axes in contact"),
+    ("heat_l", "N^2", "the Omni's motors' heat state: |J^-T tau_l|^2 low-passed with safety.leader_heat_tau_s; over "
+     "safety.leader_force_continuous^2 the tip force is held at that rating (0 while the rating is off)"),
 )
 
 
@@ -216,8 +218,11 @@ class LoopParams(NamedTuple):
     # actuator limits (issue 12): |tau_i| of each arm's joint torque command, N m (inf: none)
     tau_max_l: np.ndarray = np.full(3, np.inf)
     tau_max_f: np.ndarray = np.full(3, np.inf)
-    # the leader's tip force limit (issue 12): |J^-T tau_l|, N (inf: none)
+    # the leader's tip force limit (issue 12): |J^-T tau_l|, N (inf: none); its continuous
+    # rating (inf: none) on a first-order heat state with the factor dt / tau_heat
     force_max_l: float = np.inf
+    force_cont_l: float = np.inf
+    heat_c_l: float = 0.0
     # the channel's time-domain passivity layer (blocks/passivity.py; off: observers only)
     pc: PassivityParams = PassivityParams(False, 0.5, 0.5, True, 1.0, True)
 
@@ -306,32 +311,60 @@ def record_step(v, sc, rec, rec_pos):
 
 @njit(cache=True)
 def _saturate(tau, tmax):
-    """Actuator limits: each joint torque command clipped to ``[-tmax_i, tmax_i]`` (the plant gets it)."""
+    """Actuator limits: each joint torque command clipped to ``[-tmax_i, tmax_i]`` (the plant gets
+    it); returns whether it clipped."""
+    clipped = False
     for i in range(3):
         if tau[i] > tmax[i]:
             tau[i] = tmax[i]
+            clipped = True
         elif tau[i] < -tmax[i]:
             tau[i] = -tmax[i]
+            clipped = True
+    return clipped
 
 
 @njit(cache=True)
-def _limit_tip_force(tau, J, JT, fmax, det_min, lam_max, F):
+def _limit_tip_force(tau, J, JT, fmax, fcont, heat_c, sc, i_heat, det_min, lam_max, F):
     """The force a joint torque command renders at the tip, ``F = J^-T tau``, kept within
     ``|F| <= fmax`` by scaling the whole command (its direction stays); ``JT``, ``F`` scratch.
+    Returns whether it scaled.
 
-    A haptic device's force rating is at its tip (the Omni: 3.3 N peak), and its motors' torque
-    includes the gravity compensation, so the whole command counts."""
-    if not fmax < np.inf:
-        return
+    A haptic device's force rating is at its tip (the Omni: 3.3 N peak, 0.88 N continuous), and
+    its motors' torque includes the gravity compensation, so the whole command counts. The
+    continuous rating acts on a heat state ``H`` (``sc[i_heat]``, N^2), the rendered ``|F|^2``
+    low-passed, ``H += (|F|^2 - H) heat_c`` with ``heat_c = dt / tau_heat``. The limit derates
+    with it, ``lim^2 = fmax^2 - (fmax^2 - fcont^2) min(H / fcont^2, 1)`` (without a peak rating:
+    ``fcont`` once ``H >= fcont^2``): a burst up to ``fmax`` while the motors are cold, a held
+    force settles at the continuous rating, and the rendered force has no step."""
+    if not (fmax < np.inf or fcont < np.inf):
+        return False
     for i in range(3):
         for j in range(3):
             JT[i, j] = J[j, i]
     solve3_damped(JT, tau, det_min, lam_max, F)
     n = np.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2])
-    if n > fmax:
-        k = fmax / n
+    lim = fmax
+    H = sc[i_heat]
+    if fcont < lim:
+        # the peak derates with the heat, down to the continuous rating once H reaches its
+        # square: no step in the rendered force (a step at the rating let the hand jump forward)
+        c2 = fcont * fcont
+        u = H / c2 if H < c2 else 1.0
+        if fmax < np.inf:
+            lim = np.sqrt(fmax * fmax - (fmax * fmax - c2) * u)
+        elif u >= 1.0:
+            lim = fcont
+    scaled = False
+    if n > lim:
+        k = lim / n
         for i in range(3):
             tau[i] *= k
+        n = lim
+        scaled = True
+    if fcont < np.inf:
+        sc[i_heat] = H + (n * n - H) * heat_c
+    return scaled
 
 
 @njit(cache=True)
@@ -406,7 +439,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     Xdd_b = rates[1]
     sen = S.sensor
     sen_rng, sen_spare, sen_tare = sen.rng, sen.spare, sen.tare
-    tmax_l, tmax_f, fmax_l = P.tau_max_l, P.tau_max_f, P.force_max_l
+    tmax_l, tmax_f, fmax_l, fcont_l, heat_c_l = P.tau_max_l, P.tau_max_f, P.force_max_l, P.force_cont_l, P.heat_c_l
     # leader (l_) and follower (f_): parameters, then state
     lp = P.leader
     l_nom, l_pl, l_same, l_ext = lp.nominal, lp.plant, lp.plant_is_nominal, lp.external
@@ -507,9 +540,10 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         # the follower port's passivity observer and controller (blocks/passivity) and the force
         # safety layer at the torque (issue 12, blocks/reference; its order: flim_first/last),
         # then the actuator's limit (issue 12; off by default)
+        held = False  # the PID integral of eq. 29 held this tick (a limit acts on the command)
         if flim_first:
-            force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J,
-                               f_tau, f_ei, f_e, dt, F_lim)
+            held = force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd,
+                                      r_rob, f_J, f_tau, f_ei, f_e, dt, F_lim)
         # the object port: the measured force on the axes in contact (a noisy reading in free
         # space is no flow: 0.3 N of noise at the follower's speed read as 70 mJ in 13 s)
         for i in range(3):
@@ -517,9 +551,11 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_END_F, PC_D_F, PC_OFF_F, PC_R_F, f_eout[0], f_tau, f_h, f_qd,
                                  f_M, f_e, f_ei, f_kp, f_kv, f_ki, f_uN, f_tmp2, f_Xd, -1.0, dt)
         if flim_last:
-            force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd, r_rob, f_J,
-                               f_tau, f_ei, f_e, dt, F_lim)
-        _saturate(f_tau, tmax_f)
+            held = force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd,
+                                      r_rob, f_J, f_tau, f_ei, f_e, dt, F_lim)
+        if _saturate(f_tau, tmax_f) and not held:
+            for i in range(3):  # the controller respects the actuator: no wind-up against its limit
+                f_ei[i] -= f_e[i] * dt
         # 7. backward channel, then the inverse of eq. 9
         for i in range(3):
             b_in[0, i] = f_X[i]
@@ -539,8 +575,11 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                       l_acc, l_qd, l_wk, l_M, l_h, l_J, F_h, l_tau)
         sc[SC.alpha_l] = side_pc(pp, pcs, PC_EIN_L, PC_END_L, PC_D_L, PC_OFF_L, PC_R_L, b_eout[0], l_tau, l_h, l_qd,
                                  l_M, l_e, l_ei, l_kp, l_kv, l_ki, l_uN, F_h, l_Xd, 1.0, dt)
-        _limit_tip_force(l_tau, l_J, l_Jt, fmax_l, l_dmin, l_lmax, l_tmp)  # the Omni's force rating
-        _saturate(l_tau, tmax_l)
+        lim_l = _limit_tip_force(l_tau, l_J, l_Jt, fmax_l, fcont_l, heat_c_l, sc, SC.heat_l, l_dmin, l_lmax,
+                                 l_tmp)  # the Omni's force ratings
+        if _saturate(l_tau, tmax_l) or lim_l:
+            for i in range(3):  # no wind-up against the actuator's limit
+                l_ei[i] -= l_e[i] * dt
         # 9. both plants over the tick with the control held, semi-implicit Euler sub-steps:
         # the hand, the objects and the stops are physics, re-evaluated at every sub-step
         # (the recorded signals stay the sampled ones)

@@ -354,12 +354,14 @@ class Safety(_M):
     accel_jerk_max: float = Field(50.0, ge=0.0, le=1e9, description="rate limit on the mapped leader acceleration the free reference feeds forward, m/s^3 (0: off, the paper rule); an Omni joint stop is otherwise an acceleration step")
     landing_force: float = Field(1.0, ge=0.0, le=1e4, description="within approach_zone of a known surface the approach speed also falls so that the follower's overshoot into the trusted stiffness K^ stays near this, N (0: off, the paper rule): sqrt(v_t^2 + 2 landing_decel gap), v_t = landing_force / (K^ times the follower servo's stopping time, from its gains)")
     landing_decel: float = Field(0.5, gt=0.0, le=1e3, description="deceleration of that landing profile, m/s^2")
-    force_gain: float = Field(3.0, ge=0.0, le=100.0, description="torque-level force limit: beyond 0.97 of the limit above, the follower's torque no longer cancels the measured force's excess (eq. 30's J^T F^_e) but pushes back on it this many times (force_gain, force_rate and force_damping all 0: off, the paper rule); it holds where the follower does not track its reference")
+    force_gain: float = Field(3.0, ge=0.0, le=100.0, description="torque-level force limit: beyond 0.90 of the limit above, the follower's torque no longer cancels the measured force's excess (eq. 30's J^T F^_e) but pushes back on it this many times (force_gain, force_rate and force_damping all 0: off, the paper rule); it holds where the follower does not track its reference")
     force_rate: float = Field(100.0, ge=0.0, le=1e4, description="rate of that limit's integral on the excess, 1/s: it holds the force at the limit against a steady push (a tool's uncompensated weight)")
     force_damping: float = Field(3000.0, ge=0.0, le=1e6, description="that limit's damper on the follower's speed into the object while the force is over the limit, N s/m: it takes an impact's energy out (a bounce otherwise comes back as a new impact)")
     follower_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each PUMA560 joint command, N m (0: none; one number or joints 1-3)")
     leader_torque_max: Union[float, Vec3] = Field(0.0, description="|tau| limit of each Omni joint command, N m (0: none; one number or joints 1-3)")
-    leader_force_max: float = Field(0.0, ge=0.0, le=1e3, description="limit of the force the Omni's joint torque command renders at the stylus, |J^-T tau|, N (0: none; the PHANTOM Omni's rating: 3.3 N peak, 0.88 N continuous); the command is scaled, its direction kept")
+    leader_force_max: float = Field(0.0, ge=0.0, le=1e3, description="limit of the force the Omni's joint torque command renders at the stylus, |J^-T tau|, N (0: none; the PHANTOM Omni's rating: 3.3 N peak); the command is scaled, its direction kept")
+    leader_force_continuous: float = Field(0.0, ge=0.0, le=1e3, description="the Omni's continuous force rating at the stylus, N (0: none; the PHANTOM Omni's: 0.88 N): a heat state, |J^-T tau_l|^2 low-passed over leader_heat_tau_s (trace signal heat_l), derates the peak limit smoothly down to this as it reaches its square")
+    leader_heat_tau_s: float = Field(20.0, gt=0.0, le=1e5, description="time constant of that heat state, s (an assumption of the order of a small DC motor's winding; the Omni's is not published)")
 
 
 class ChannelDirection(_M):

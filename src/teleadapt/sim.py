@@ -213,6 +213,8 @@ def build(sc: Scenario) -> Built:
                           max_joint_speed=float(sc.guard.max_joint_speed)),
         tau_max_l=_torque_limit(sc.safety.leader_torque_max), tau_max_f=_torque_limit(sc.safety.follower_torque_max),
         force_max_l=float(sc.safety.leader_force_max) if sc.safety.leader_force_max > 0 else np.inf,
+        force_cont_l=float(sc.safety.leader_force_continuous) if sc.safety.leader_force_continuous > 0 else np.inf,
+        heat_c_l=min(1.0, dt / float(sc.safety.leader_heat_tau_s)),
         pc=passivity_params(sc.channel.passivity, sc.channel.tdpa_damping_ratio, sc.channel.tdpa_local_share,
                               sc.channel.tdpa_controller, sc.channel.tdpa_drift_s, sc.channel.tdpa_ports),
     )

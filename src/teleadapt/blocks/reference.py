@@ -88,9 +88,12 @@ _FORCE_LIMIT_RELEASE = 0.02
 _FORCE_LIMIT_ZERO = 1e-3
 
 #: the torque-level limit holds the force at this share of the reference layer's limit, so
-#: that its regulation error stays under that limit (the 100 ms mean overshot it by 0.04 N
-#: on 500 N/m with a 10 kg tool and no follower compensator)
-_FORCE_LIMIT_SHARE = 0.97
+#: that its regulation error stays under that limit. Measured on the envelope's 10 kg tool
+#: without the follower's compensator: the limit lags a push that rises and turns by
+#: 0.25-0.45 N over 100 ms (the servo holds the arm against the push-back); at 0.97 the
+#: 100 ms mean reached 1.006 of twice the peak push plus 1 N (variant 61), at 0.90 at most
+#: 0.98 (docs/robustness.md)
+_FORCE_LIMIT_SHARE = 0.90
 
 #: output ports, in the order of the signal bus
 OUTPUTS = ("X_r", "Xd_r", "Xdd_r", "X_adm", "sel", "K_hat", "B_hat", "xe_hat", "gate", "P_trace", "K_used", "B_used")
@@ -553,7 +556,8 @@ def force_limit_torque(gain, rate, damping, max_force, exit_margin, normal, has_
                                                  where the touch began
         tau -= J^T n p,        x = F - F_lim,  z >= 0 (below 1 mN: 0)
 
-    with ``F_lim`` 0.97 of the reference layer's limit (its regulation error stays under it).
+    with ``F_lim`` 0.90 of the reference layer's limit (``_FORCE_LIMIT_SHARE``: its regulation error
+    stays under it).
 
     While it pushes, the PID's integral of eq. 29 is held (it would wind up against the
     limit). Writes ``push`` (N, along each axis's inward normal) and returns whether it acted.

@@ -60,7 +60,7 @@ more than ``max_force`` in steady state. With ``push_factor > 0`` the limit is a
 The reference layer cannot bound the force of a follower that does not track its reference
 (a heavy tool without the follower's compensator); a second layer acts at the follower's
 torque (``force_gain``, ``force_rate``, ``force_damping``,
-:func:`teleadapt.blocks.reference.force_limit_torque`): over 0.97 of that limit, eq. 30 no
+:func:`teleadapt.blocks.reference.force_limit_torque`): over 0.90 of that limit, eq. 30 no
 longer cancels the measured force's excess but pushes back on it, with a damper on the speed
 into the object and an integral that holds a steady push at the limit.
 
