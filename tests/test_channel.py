@@ -211,3 +211,28 @@ def test_the_layer_does_not_let_a_heavy_tool_slip_down_into_the_object():
     m = compute_metrics(simulate(p.scenarios[60].override({"channel.passivity": "tdpa"})))
     assert m["finite"] and m["F_e_max_N"] < 12.0  # safety.max_force
     assert m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0
+
+
+def test_the_followers_target_never_slips():
+    """paper-envelope variant 44: the same tool without noise. The follower's servo is what holds
+    the arm up where its model lacks the load; while its target could slip, the layer let the
+    tool sink 150 mm into the 50 N/m object (63.5 N sustained, 768 N at a bounce). The follower's
+    controller now only scales its active torque and damps: the run stays healthy (measured 2.8 N
+    sustained) and the follower's servo target is the reference's inverse kinematics, unslipped."""
+    from teleadapt.sweep import plan
+
+    p = plan("paper-envelope")
+    v = p.variants[44]
+    assert v["follower.perturbation.payload_kg"] == 10.0 and v["follower.compensator.enabled"] is False
+    assert v["sensor.noise_std"] == 0.0 and v["objects.0.stiffness"] == 50.0
+    sc = p.scenarios[44].override({"channel.passivity": "tdpa"})
+    tr = simulate(sc)
+    m = compute_metrics(tr)
+    assert m["healthy"], m["problems"]
+    assert m["sustained_force_max_N"] < 4.0 and tr["D_f"][-1] > 0.0  # the follower's controller acted
+    # a slip would show as a joint-target offset that the reference does not explain
+    arm = models(sc)["follower_nominal"]
+    k = np.flatnonzero(tr["sel"][:, 0] == 2)[::500]  # in admittance on object 1
+    assert len(k) > 5
+    for i in k:
+        np.testing.assert_allclose(arm.fkine(tr["q_ft"][i]), tr["X_r"][i], atol=1e-6)

@@ -410,8 +410,9 @@ class Channel(_M):
                                     "actuator ports; 0.5 measured with the end ports)")
     tdpa_controller: Literal["damping", "position"] = Field("position", description="what a passivity controller "
                                                              "changes: 'damping' adds joint damping to the actuator's "
-                                                             "torque; 'position' lets the joint target slip toward the "
-                                                             "robot (damping where the slip cannot dissipate enough)")
+                                                             "torque; 'position' lets the leader's joint target slip "
+                                                             "toward the arm, then scales either arm's active torque "
+                                                             "and damps (the follower's target never slips)")
     tdpa_ports: Literal["actuators", "ends"] = Field("ends", description="the passivity network's ports: "
                                                       "'actuators' (both arms' joint torque and velocity) or 'ends' "
                                                       "(the hand and the object: the arms' kinetic energy and "

@@ -45,7 +45,9 @@ Controllers (``position``), for an excess ``W > 0``, in this order until ``W`` i
    and is unstable above 2; measured: 1 let a 500 Hz limit cycle grow, 2 unstable; 0.5).
 
 With the end ports the slip, which is for good, acts only in ticks where energy flows out at
-the port.
+the port, and only at the leader: the follower's controller is steps 2 and 3 (a heavy tool
+whose weight the follower's model lacks sank with its slipping target, 150 mm into a 50 N/m
+object at 63.5 N).
 
 ``controller = "damping"`` is step 3 alone (the first layer, with ``ratio`` 10). Every step
 adds what it took to ``D``. At the first tick the offset takes the whole error: a servo that
@@ -179,7 +181,10 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
     # the slip is for good: only while energy flows out at the port. Slipping on an old excess
     # while the arm moved benignly let a sagging follower's target slip, bounce by bounce, down
     # into the object (a 10 kg tool without its compensator: 772 N)
-    slip = not (pp.ends and Pe >= 0.0)
+    # and never at the follower: its servo holds the arm up where the model lacks a load, and
+    # the slip let a 10 kg tool without its compensator sink 150 mm into a 50 N/m object
+    # (63.5 N sustained; the layer-on envelope 56 of 64 with it, 60 without)
+    slip = not (pp.ends and Pe >= 0.0) and sgn > 0.0
     if pp.position:
         # 1. the slip: the servo's spring torque s = M^ (K_p e + K_i int e), its power S = s . qd
         p0 = kp[0] * e[0] + ki[0] * ei[0]
