@@ -65,7 +65,8 @@ def test_none_is_worst_on_force_and_among_the_worst_on_position(m):
     pert = {k: m[k] for k in CASES[1:]}
     worst_force = max(v["force_error_steady_abs_N"] for v in pert.values())
     assert m["paper-perturbed-none"]["force_error_steady_abs_N"] >= 0.99 * worst_force
-    # position: B (follower uncompensated too) ties with none (measured 9.3 vs 9.2 mm)
+    # position: B (follower uncompensated too) is close to none (measured 8.6 vs 11.2 mm; an
+    # earlier loop 9.3 vs 9.2 mm)
     worst_pos = max(v["position_error_free_rms_m"] for v in pert.values())
     assert m["paper-perturbed-none"]["position_error_free_rms_m"] >= 0.9 * worst_pos
 
