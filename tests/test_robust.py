@@ -77,6 +77,26 @@ def test_health_judges_every_contact_and_times_convergence_from_onset():
     assert [p for p in h["problems"] if "contact 2" in p] and not [p for p in h["problems"] if "contact 1" in p]
 
 
+def test_impact_overshoot_is_the_longest_run_over_twice_the_push_plus_1_N():
+    """``impact_overshoot_s``: within 50 ms before a contact's onset to 0.5 s after it, the
+    longest run of samples whose force exceeds 2 F_hf + 1 N; a bounce is a run of its own, and
+    what comes after the window (a later press) is not the impact."""
+    n = 3000
+    sel, fe, xf, xm, fh = (np.zeros((n, 3)) for _ in range(5))
+    xf[:, 0] = xm[:, 0] = 0.61
+    sel[1000:3000, 0] = 1.0  # the contact registered at 1.0 s
+    fh[:, 0] = 1.0  # the operator pushes 1 N: the bound is 3 N
+    fe[:, 0] = 2.0
+    fe[980:1010, 0] = 8.0  # the impact, 20 ms before the onset to 10 ms after: 30 ms
+    fe[1100:1145, 0] = 4.0  # a bounce: 45 ms
+    fe[1800:2100, 0] = 9.0  # 0.8 s after the onset: not the impact
+    h = health_metrics(_trace(n, sel=sel, fe=fe, xf=xf, xm=xm, fh=fh))
+    assert h["contacts"][0]["impact_overshoot_s"] == pytest.approx(0.045)
+    assert h["impact_overshoot_max_s"] == pytest.approx(0.045)
+    fe[1100:1145, 0] = 3.0  # at the bound, not over it
+    assert health_metrics(_trace(n, sel=sel, fe=fe, xf=xf, xm=xm, fh=fh))["impact_overshoot_max_s"] == pytest.approx(0.03)
+
+
 @njit
 def _read(p, s_rng, s_spare, s_tare, fe, t, sel, xdf, normal, out):
     F_e = np.zeros(3)

@@ -24,6 +24,10 @@ SUSTAIN_S = 0.1  # window of the sustained force (moving mean), s
 UNHANDLED_MAX_S = 0.1  # pressing while the axis is free longer than this is a problem, s
 FALSE_CONTACT_MAX_S = 0.3  # a contact state with neither follower nor mapped leader in the object, s
 K_TOL = 0.10  # K^ within 10 % of the truth at the end of an admittance contact
+IMPACT_WINDOW_S = 0.5  # a contact's impact: from IMPACT_LEAD_S before its onset to this after it, s
+IMPACT_LEAD_S = 0.05  # the entry's debounce and averaging register a touch a few ms after it, s
+IMPACT_FACTOR, IMPACT_OFFSET_N = 2.0, 1.0  # the impact overshoots above 2 x the present push + 1 N
+IMPACT_MAX_S = 0.05  # a safe first touch: each overshoot over within this (issue 12), s
 
 
 def pushed_object(trace: Trace) -> dict | None:
@@ -166,6 +170,15 @@ def _runs_max(mask: np.ndarray, dt: float) -> float:
     return float(max((b - a for a, b in ph), default=0) * dt)
 
 
+def _impact_overshoot(fe: np.ndarray, fh: np.ndarray, k0: int, k1: int, dt: float) -> float:
+    """A contact's impact: the longest run of samples in ``[k0, k1)`` whose true force exceeds
+    ``IMPACT_FACTOR`` times the operator's present push plus ``IMPACT_OFFSET_N`` (the force safety
+    layer's own relative limit), s; 0 if none. A bounce is a run of its own."""
+    if k1 <= k0:
+        return 0.0
+    return _runs_max(fe[k0:k1] > IMPACT_FACTOR * np.maximum(fh[k0:k1], 0.0) + IMPACT_OFFSET_N, dt)
+
+
 def _moving_mean(x: np.ndarray, w: int) -> np.ndarray:
     if w <= 1 or len(x) < w:
         return x.copy() if len(x) >= 1 and w <= 1 else (np.array([x.mean()]) if len(x) else x)
@@ -218,12 +231,16 @@ def health_metrics(trace: Trace, m: dict | None = None) -> dict:
         fh = np.where(np.isfinite(fh), fh, 0.0)
         if c.any() or pressing.any():
             push_peak = max(push_peak, float(fh[c | pressing].max(initial=0.0)))
+        w_lead = int(round(IMPACT_LEAD_S / dt))
+        w_imp = int(round(IMPACT_WINDOW_S / dt))
         for i0, i1 in phases(c):
             adm = sel[i0:i1, a] == 2
+            overshoot_s = _impact_overshoot(fe, fh, max(0, i0 - w_lead), min(i1, i0 + w_imp), dt)
             d = {"object": j + 1, "axis": o["axis"], "t_start_s": float(t[i0]), "duration_s": float((i1 - i0) * dt),
                  "admittance": bool(adm.any()),
                  "admittance_after_s": float(np.argmax(adm) * dt) if adm.any() else math.nan,
-                 "peak_force_N": float(fe[i0:i1].max()), "K_true": float(o["stiffness"]),
+                 "peak_force_N": float(fe[i0:i1].max()), "impact_overshoot_s": overshoot_s,
+                 "K_true": float(o["stiffness"]),
                  "B_true": float(o["damping"]), "K_hat_end": float(Kh[i1 - 1, a]), "B_hat_end": float(Bh[i1 - 1, a]),
                  "K_rel_error_end": math.nan, "K_converge_s": math.nan, "B_converge_s": math.nan}
             if adm.any():
@@ -245,6 +262,7 @@ def health_metrics(trace: Trace, m: dict | None = None) -> dict:
     out["false_contact_max_s"] = fc_max
     out["unhandled_contact_s"] = float(unhandled.sum() * dt)
     out["unhandled_contact_max_s"] = unh_max
+    out["impact_overshoot_max_s"] = max((c["impact_overshoot_s"] for c in contacts), default=0.0)
     out["contacts_n"] = len(contacts)
     out["contacts"] = contacts
     out["contacts_admittance_all"] = bool(contacts) and all(c["admittance"] for c in contacts)

@@ -424,7 +424,7 @@ def _metric_names() -> list[str]:
             # health (issue 12)
             "healthy", "peak_force_N", "sustained_force_max_N", "operator_push_peak_N", "admittance_time_s",
             "false_contact_s", "false_contact_max_s", "unhandled_contact_s", "unhandled_contact_max_s",
-            "contacts_n", "contacts_admittance_all", *_channel_metric_names()]
+            "impact_overshoot_max_s", "contacts_n", "contacts_admittance_all", *_channel_metric_names()]
 
 
 def _channel_metric_names() -> list[str]:
