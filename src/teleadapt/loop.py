@@ -157,8 +157,8 @@ SCALARS = (
     ("E_end_l", "J", "passivity observer, leader end port (the hand): energy into the network, sum of F_h . Xd_l dt"),
     ("E_end_f", "J", "passivity observer, follower end port (the object): energy into the network, sum of "
      "-F_e,measured . Xd_f dt over the axes in contact"),
-    ("heat_l", "N^2", "the Omni's motors' heat state: |J^-T tau_l|^2 low-passed with safety.leader_heat_tau_s; over "
-     "safety.leader_force_continuous^2 the tip force is held at that rating (0 while the rating is off)"),
+    ("heat_l", "N^2", "the Omni's motors' heat state: |J^-T tau_l|^2 low-passed with safety.leader_heat_tau_s; as it "
+     "reaches safety.leader_force_continuous^2 the tip force limit derates to that rating (0 while it is off)"),
 )
 
 

@@ -27,7 +27,6 @@ K_TOL = 0.10  # K^ within 10 % of the truth at the end of an admittance contact
 IMPACT_WINDOW_S = 0.5  # a contact's impact: from IMPACT_LEAD_S before its onset to this after it, s
 IMPACT_LEAD_S = 0.05  # the entry's debounce and averaging register a touch a few ms after it, s
 IMPACT_FACTOR, IMPACT_OFFSET_N = 2.0, 1.0  # the impact overshoots above 2 x the present push + 1 N
-IMPACT_MAX_S = 0.05  # a safe first touch: each overshoot over within this (issue 12), s
 
 
 def pushed_object(trace: Trace) -> dict | None:
@@ -211,6 +210,8 @@ def health_metrics(trace: Trace, m: dict | None = None) -> dict:
     push_peak = 0.0
     contacts: list[dict] = []
     unh_max = fc_max = 0.0
+    w_lead = int(round(IMPACT_LEAD_S / dt))
+    w_imp = int(round(IMPACT_WINDOW_S / dt))
     for j, o in enumerate(objs):
         a = "xyz".index(o["axis"])
         n = float(o["normal"])
@@ -231,8 +232,6 @@ def health_metrics(trace: Trace, m: dict | None = None) -> dict:
         fh = np.where(np.isfinite(fh), fh, 0.0)
         if c.any() or pressing.any():
             push_peak = max(push_peak, float(fh[c | pressing].max(initial=0.0)))
-        w_lead = int(round(IMPACT_LEAD_S / dt))
-        w_imp = int(round(IMPACT_WINDOW_S / dt))
         for i0, i1 in phases(c):
             adm = sel[i0:i1, a] == 2
             overshoot_s = _impact_overshoot(fe, fh, max(0, i0 - w_lead), min(i1, i0 + w_imp), dt)
