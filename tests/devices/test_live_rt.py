@@ -46,6 +46,27 @@ def test_scripted_live_run_equals_the_batch_run_tick_for_tick(sc, batch):
     assert tr.meta["live"] is True and tr.meta["device"] == "scripted"
 
 
+def test_a_blocking_run_gives_its_caller_its_own_priority_back(sc):
+    """``RealtimeRunner.run`` raises the calling thread's priority (SCHED_FIFO where allowed) and
+    puts it back when it returns: a process started from that thread later would inherit it (a
+    browser spinning at SCHED_FIFO on both cores hung a CI run for 15 min)."""
+    import os
+
+    from teleadapt.devices.runner import priority_state, raise_priority, restore_priority
+
+    before = priority_state()
+    res = run_headless(sc, "scripted", duration=0.05, priority=True)
+    assert res.timing["ticks"] == 50
+    assert priority_state() == before
+    got = raise_priority()  # and the pair by hand: whatever the OS allowed, restore undoes it
+    try:
+        if got.startswith("SCHED_FIFO"):
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+    finally:
+        restore_priority(before)
+    assert priority_state() == before
+
+
 def test_the_warming_tick_leaves_the_run_unchanged(sc, batch):
     """At 1 kHz the runner runs a warming tick on a copy of the state before each deadline
     (``warm_tick``); the ticks of the state itself stay those of ``teleadapt run``."""

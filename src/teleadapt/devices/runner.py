@@ -40,10 +40,49 @@ from teleadapt.devices import _rt  # noqa: E402
 from teleadapt.devices.base import Device, DeviceError, open_device  # noqa: E402
 from teleadapt.loop import N_REC, V  # noqa: E402
 
-__all__ = ["RealtimeRunner", "TickTimes", "Snapshot", "raise_priority", "timing_summary", "run_headless",
+__all__ = ["RealtimeRunner", "TickTimes", "Snapshot", "raise_priority", "priority_state", "restore_priority",
+           "timing_summary", "run_headless",
            "LiveResult", "write_timing_figure", "prepare_device_params"]
 
 _SLOTS = itertools.count(1)
+
+
+def priority_state():
+    """The calling thread's scheduling policy, its priority and its nice value (``None`` for what
+    the OS does not tell), for :func:`restore_priority`."""
+    pol = prio = None
+    if hasattr(os, "sched_getscheduler"):
+        try:
+            pol, prio = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+        except OSError:
+            pass
+    try:
+        niceness = os.nice(0)
+    except OSError:
+        niceness = None
+    return pol, prio, niceness
+
+
+def restore_priority(state) -> None:
+    """Put the calling thread back to a :func:`priority_state`. A blocking :meth:`RealtimeRunner.run`
+    must not leave its caller at real-time priority: processes started from that thread inherit it,
+    and a browser that spins at ``SCHED_FIFO`` on both cores of a 2-core machine starves everything
+    else (a CI run hung 15 min on the live page's test after a stand-in test ran a runner on the
+    same pytest worker's main thread)."""
+    pol, prio, niceness = state
+    if pol is not None:
+        try:
+            if (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) != (pol, prio):
+                os.sched_setscheduler(0, pol, os.sched_param(prio))
+        except OSError:
+            pass
+    if niceness is not None:
+        try:
+            d = niceness - os.nice(0)
+            if d:
+                os.nice(d)
+        except OSError:
+            pass
 
 
 def raise_priority(fifo_priority: int = 50, nice: int = -10) -> str:
@@ -281,6 +320,7 @@ class RealtimeRunner:
         old_switch = sys.getswitchinterval()
         gc_was = gc.isenabled()
         _rt.DRIVERS[self._slot] = self
+        caller = priority_state()
         try:
             if self.priority:
                 self.priority_got = raise_priority()
@@ -322,6 +362,7 @@ class RealtimeRunner:
                 if gc_was:
                     gc.enable()
                 _rt.DRIVERS.pop(self._slot, None)
+                restore_priority(caller)  # the calling thread back to its own priority
                 self._publish()
 
     def _finish_tick(self, now: float) -> None:
