@@ -12,6 +12,7 @@ from teleadapt.metrics import health_metrics
 from teleadapt.trace import Trace
 
 DT = 0.001
+ROOT = __import__('pathlib').Path(__file__).resolve().parents[1]
 
 
 def _trace(n, *, sel, fe, xf, xm, fh=None, K=None):
@@ -95,6 +96,24 @@ def test_impact_overshoot_is_the_longest_run_over_twice_the_push_plus_1_N():
     assert h["impact_overshoot_max_s"] == pytest.approx(0.045)
     fe[1100:1145, 0] = 3.0  # at the bound, not over it
     assert health_metrics(_trace(n, sel=sel, fe=fe, xf=xf, xm=xm, fh=fh))["impact_overshoot_max_s"] == pytest.approx(0.03)
+
+
+def test_a_pull_away_from_a_stiff_object_lets_go_despite_a_drifted_reading():
+    """envelope-interior variant 17 (0.15 N of noise, +0.73 N bias drifting 0.021 N/s, 5.6 kg,
+    31 600 N/m): after the first push the drifted reading stays at 0.3-0.5 N while the follower
+    withdraws. The release backed off at ``safety_rate F / K^``, 0.35 mm/s on that stiffness, and
+    the contact state was held 0.84 s with nothing inside; it now backs off at least 10 mm/s
+    while the operator pulls away (measured 0.12 s)."""
+    from teleadapt.metrics import compute_metrics
+    from teleadapt.sim import simulate
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    v = p.variants[17]
+    assert v["objects.0.stiffness"] > 30_000 and v["sensor.drift"] > 0.02
+    m = compute_metrics(simulate(p.scenarios[17]))
+    assert m["false_contact_max_s"] < 0.3, m["problems"]
+    assert m["healthy"], m["problems"]
 
 
 @njit

@@ -95,6 +95,9 @@ _FORCE_LIMIT_ZERO = 1e-3
 #: 0.98 (docs/robustness.md)
 _FORCE_LIMIT_SHARE = 0.90
 
+#: the release's least back-off speed while the operator pulls away, m/s
+_RELEASE_SPEED_MIN = 0.01
+
 #: output ports, in the order of the signal bus
 OUTPUTS = ("X_r", "Xd_r", "Xdd_r", "X_adm", "sel", "K_hat", "B_hat", "xe_hat", "gate", "P_trace", "K_used", "B_used")
 
@@ -494,6 +497,10 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             rel0 = rob[a, 4]
             if new != 0 and releasing:
                 r = sp.safety_rate * f_dec / kg
+                if r < _RELEASE_SPEED_MIN:
+                    # the operator pulls away: back off at least this fast (on a stiff K^ the law
+                    # above moved 0.35 mm/s, and a drifted 0.4 N reading held the contact 0.8 s)
+                    r = _RELEASE_SPEED_MIN
                 r = vs if r > vs else (-vs if r < -vs else r)
                 rob[a, 4] += r * dt
             else:
