@@ -42,7 +42,8 @@ runs it, this module's :func:`selection_update` is the rule above):
   mapped leader is;
 * ``release_pull``: when the operator no longer pushes and the mapped leader is outside the
   object, the learning phase aims at zero force (not ``enter_force``) and the reference
-  backs off the object at a rate ``safety_rate (F / max(K^, safety_k_floor))`` until the
+  backs off the object at a rate ``safety_rate (F / max(K^, safety_k_floor))``, at least 10 mm/s
+  (``blocks.reference._RELEASE_SPEED_MIN``: on a stiff K^ the rate alone is a crawl), until the
   averaged force is below half the entry threshold; then the axis is free (a bumpless
   transfer to the mapped leader). The ``exit_margin`` release is not used (the follower
   is let go by force, not by the leader's distance), except that a released axis whose
