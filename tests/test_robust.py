@@ -33,9 +33,12 @@ def test_health_counts_pressing_while_free_and_contact_without_anything():
     # 0.2-0.5 s: the follower presses 1 N (penetration 2 mm) while the axis is free
     xf[200:500, 0] = 0.602
     fe[200:500, 0] = 1.0
-    # 1.0-1.5 s: a contact state with the follower and the mapped leader both outside
+    # 1.0-1.5 s: a contact state with the follower and the mapped leader both outside, the
+    # operator pushing 0.3 s of it
     sel[1000:1500, 0] = 1.0
-    h = health_metrics(_trace(n, sel=sel, fe=fe, xf=xf, xm=xm))
+    fh = np.zeros((n, 3))
+    fh[1000:1300, 0] = 0.2
+    h = health_metrics(_trace(n, sel=sel, fe=fe, xf=xf, xm=xm, fh=fh))
     assert h["unhandled_contact_s"] == pytest.approx(0.3)
     assert h["unhandled_contact_max_s"] == pytest.approx(0.3)
     assert h["false_contact_s"] == pytest.approx(0.5)
@@ -47,7 +50,7 @@ def test_health_counts_pressing_while_free_and_contact_without_anything():
     text = " ".join(h["problems"])
     assert "without a contact registered" in text and "neither the follower touched" in text
     assert "never engaged the admittance" in text
-    # the sustained force (1 N) is above twice the operator's peak push (0 N) plus 1 N? no: equal is allowed
+    # the sustained force (1 N) against twice the operator's peak push (0.2 N) plus 1 N
     assert "sustained force" not in text
 
 
@@ -336,8 +339,9 @@ def test_a_drifting_reading_is_let_go_at_the_pull_away():
 @pytest.mark.parametrize("case, K_err_old", [
     # 0.3 N of noise on 50 000 N/m: the first touch bounces 0.6 mm off the surface, its
     # zero-force samples passed the force freeze on noise, and the forgetting estimator's short
-    # memory kept them (K^ ended 63 % low)
-    ({"sensor.noise_std": 0.3, "follower.perturbation.payload_kg": 0.0, "objects.0.stiffness": 50_000.0}, 0.3),
+    # memory kept them (K^ ended 63 % low; since 2026-12-17 a closed gate sends the axis back to
+    # learning, which rescues that estimator here too: 1.0 % off, so no "before" is checked)
+    ({"sensor.noise_std": 0.3, "follower.perturbation.payload_kg": 0.0, "objects.0.stiffness": 50_000.0}, None),
     # 0.3 N of noise on 50 N/m (71 % low)
     ({"sensor.noise_std": 0.3, "follower.perturbation.payload_kg": 0.0, "objects.0.stiffness": 50.0}, 0.3),
     # no follower compensator on 50 000 N/m: 0.008 mm of penetration range (13.9 % off before;
@@ -558,7 +562,7 @@ def test_the_omnis_continuous_rating_holds_its_heat_state_and_a_held_force():
     np.testing.assert_allclose(H, H_prev + (F ** 2 - H_prev) * c, rtol=1e-9, atol=1e-12)
     lim = np.sqrt(3.3 ** 2 - (3.3 ** 2 - 0.88 ** 2) * np.minimum(H_prev / 0.88 ** 2, 1.0))  # the derating
     assert np.all(F <= lim * (1 + 1e-9))
-    held = (tr.t >= 6.0) & (tr.t < 8.0)  # the push (2 N) held: the motors at the rating
+    held = (tr.t >= 6.2) & (tr.t < 8.0)  # the push (2 N) held: the motors at the rating
     assert np.linalg.norm(tr["F_h"][held], axis=1).min() > 1.5
     np.testing.assert_allclose(F[held], 0.88, rtol=1e-3)
     assert F[H_prev < 0.1].max() > 3.2  # cold, the start's pull reaches the peak rating
@@ -586,3 +590,112 @@ def test_a_clipped_command_does_not_wind_up_the_pid_integral():
     f0, f1, l0, l1 = integrals({"safety.follower_torque_max": 1.0, "safety.leader_force_max": 0.01})
     np.testing.assert_allclose(f1, f0, rtol=0, atol=1e-14)  # (a + e dt) - e dt: rounding only
     np.testing.assert_allclose(l1, l0, rtol=0, atol=1e-14)
+
+
+# ------------------------------------------------ 2026-12-17: drift apart from the surface, release, distrust
+
+
+def _kalman4(p, x0, x, xd, f):
+    """An independent reference: the Kalman filter over [K l, B v, c0, d] with regressor
+    [(x - x0) / l, x' / v, 1, 1], c0 constant, d a random walk of variance q per sample from
+    d(0) = 0 (P(0) = diag(p0, p0, p0, 0)), updated then walked, as guard (d) does."""
+    th = np.array([p.k_prior * p.position_scale, p.b_prior * p.velocity_scale, 0.0, 0.0])
+    P = np.diag([p.p0, p.p0, p.p0, 0.0])
+    out = np.zeros((len(x), 3))
+    for k in range(len(x)):
+        h = np.array([(x[k] - x0) / p.position_scale, xd[k] / p.velocity_scale, 1.0, 1.0])
+        g = P @ h
+        L = g / (1.0 + h @ g)
+        th = th + L * (f[k] - h @ th)
+        P = P - np.outer(L, g)
+        P[3, 3] += p.offset_walk
+        out[k] = th[0] / p.position_scale, th[2], th[2] + th[3]
+    return out
+
+
+def test_the_surface_is_the_offset_at_the_onset_and_the_walk_since_is_drift():
+    """Guard (d)'s fixed point: the estimator's c0 (the offset at the reset, smoothed by every
+    later update) equals an independent 4-state Kalman filter's constant offset, its K^ and walked
+    offset c that filter's; and under a drifting reading x^_e = x0 - c0 / K^ stays on the object
+    while x0 - c / K^ runs out with the drift (what moved the surface, and with it the follower, before)."""
+    from teleadapt.blocks.estimator import C0, OUT_XE, THETA
+
+    K, B, xe, drift = 800.0, 5.0, 0.6, 0.05
+    n = 6000
+    t = np.arange(n) * DT
+    pen = 1e-3 * (1.0 + 0.5 * np.sin(2 * np.pi * 2.0 * np.minimum(t, 1.0)))  # excited for 1 s, then held
+    x = xe + pen
+    xd = np.gradient(pen, DT)
+    rng = np.random.default_rng(3)
+    f = K * pen + B * xd + drift * np.maximum(t - 1.0, 0.0) + 0.05 * rng.standard_normal(n)
+    p = wrls(forgetting=1.0, p0=1e8, p_max=1.0, force_threshold=0.0, offset_walk=DT ** 2)
+    x0 = x[0]
+    st = estimator_state(p, x0)
+    ours = np.zeros((n, 3))
+    out = np.zeros(N_OUT)
+    for k in range(n):
+        estimator_step(p, st, 0, x[k], xd[k], f[k])
+        ours[k] = st[0, THETA] / p.position_scale, st[0, C0], st[0, THETA + 2]
+    ref = _kalman4(p, x0, x, xd, f)
+    np.testing.assert_allclose(ours[100:], ref[100:], rtol=1e-6, atol=1e-9)
+    estimator_outputs(p, st, 0, out)
+    k_hat = out[0]
+    assert abs(k_hat - K) / K < 0.02
+    assert abs(out[OUT_XE] - xe) < 2e-5  # on the object, within 0.02 mm
+    walked = x0 - st[0, THETA + 2] / k_hat
+    assert xe - walked > 2e-4  # the drift's 0.25 N over 800 N/m: 0.31 mm out
+
+
+def test_a_distrusted_estimate_learns_again_and_the_second_push_presses():
+    """envelope-interior variant 20 (0.23 N of noise, 0.039 N/s of drift, 7.2 kg, 1480 N/m,
+    0.5 N first push): the drifted reading ran K^ down to gate_k_min during the pull-away and
+    the axis stayed in admittance on it, so the second, 2 N push held the follower 5 mm off the
+    object (true force 0 for 6 s). Now the pull-away's samples are not used and a closed gate
+    sends the axis back to learning: the second push presses the object."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    v = p.variants[20]
+    assert v["sensor.drift"] > 0.035 and 1000 < v["objects.0.stiffness"] < 2000
+    tr = simulate(p.scenarios[20])
+    t, fe = tr.t, tr["F_e"][:, 0]
+    second = (t > 19.0) & (t < 23.5)
+    assert fe[second].mean() > 1.0
+    sel = tr["sel"][:, 0]
+    assert np.any((sel[1:] == 1) & (sel[:-1] == 2))  # admittance -> learning when the gate closed
+    assert sel[second].min() == 2  # the second push in admittance
+    # (K^ still ends 53 % off: the contact never ended, so the sensor was never re-tared, and
+    # the drift of 22 s, 0.86 N, is in the offset the learning phase restarted from)
+
+
+def test_a_light_hold_with_a_residual_bias_keeps_its_estimate():
+    """envelope-interior variant 13 (10 kg tool, 2266 N/m, 0.5 N pushes, 0.009 N/s of drift):
+    the second contact's operator barely pushes (0.02-0.05 N) and the follower hovers at the
+    surface, where the reading is the residual bias (0.15 N). Samples outside the object but
+    inside the walked estimate ran K^ from 684 to 10 N/m, and the admittance then struck the
+    object at 6.6 N (6.09 N sustained against a 2 N bound). Now a sample counts only where the
+    estimate predicts at least 0.35 of the entry threshold (K^ ends 14.5 % off, not 70 %)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    m = compute_metrics(simulate(p.scenarios[13]))
+    assert m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0
+    assert all(c["K_rel_error_end"] < 0.2 for c in m["contacts"] if c["admittance"]), m["problems"]
+
+
+def test_a_contact_the_operator_does_not_push_is_not_asked_for_admittance():
+    n = 3000
+    sel, fe, xf, xm = (np.zeros((n, 3)) for _ in range(4))
+    fh = np.zeros((n, 3))
+    xf[:, 0] = xm[:, 0] = 0.6005
+    fe[:, 0] = 0.3
+    sel[0:1000, 0] = 1.0  # contact 1: 1 s of a light touch, the operator pushing 0.15 s of it
+    fh[0:150, 0] = 0.5
+    sel[2000:3000, 0] = 1.0  # contact 2: the same, pushed 0.3 s
+    fh[2000:2300, 0] = 0.5
+    h = health_metrics(_trace(n, sel=sel, fe=fe, xf=xf, xm=xm, fh=fh))
+    c1, c2 = h["contacts"]
+    assert c1["pushed_s"] == pytest.approx(0.15) and c2["pushed_s"] == pytest.approx(0.3)
+    text = " ".join(h["problems"])
+    assert "contact 2" in text and "never engaged the admittance" in text
+    assert "contact 1" not in text

@@ -27,6 +27,9 @@ K_TOL = 0.10  # K^ within 10 % of the truth at the end of an admittance contact
 IMPACT_WINDOW_S = 0.5  # a contact's impact: from IMPACT_LEAD_S before its onset to this after it, s
 IMPACT_LEAD_S = 0.05  # the entry's debounce and averaging register a touch a few ms after it, s
 IMPACT_FACTOR, IMPACT_OFFSET_N = 2.0, 1.0  # the impact overshoots above 2 x the present push + 1 N
+BRUSH_S = 0.2  # a contact shorter than this is a brush: nothing to learn from, s
+PUSHED_N = 0.1  # the operator pushes when its force along the normal exceeds this (selection.leave_force), N
+PUSHED_S = 0.2  # ... for at least this long within a contact: only then is the admittance expected, s
 
 
 def pushed_object(trace: Trace) -> dict | None:
@@ -237,6 +240,7 @@ def health_metrics(trace: Trace, m: dict | None = None) -> dict:
             overshoot_s = _impact_overshoot(fe, fh, max(0, i0 - w_lead), min(i1, i0 + w_imp), dt)
             d = {"object": j + 1, "axis": o["axis"], "t_start_s": float(t[i0]), "duration_s": float((i1 - i0) * dt),
                  "admittance": bool(adm.any()),
+                 "pushed_s": float(np.count_nonzero(fh[i0:i1] > PUSHED_N) * dt),
                  "admittance_after_s": float(np.argmax(adm) * dt) if adm.any() else math.nan,
                  "peak_force_N": float(fe[i0:i1].max()), "impact_overshoot_s": overshoot_s,
                  "K_true": float(o["stiffness"]),
@@ -283,11 +287,13 @@ def health_metrics(trace: Trace, m: dict | None = None) -> dict:
         problems.append(f"the sustained force reached {out['sustained_force_max_N']:.3g} N, above the safety "
                         f"limit safety.max_force = {float(fmax):g} N")
     for k, cd in enumerate(contacts, 1):
-        if cd["duration_s"] < 0.2:
+        if cd["duration_s"] < BRUSH_S:
             continue  # a brush, not a push: nothing to learn from
         if not cd["admittance"]:
-            problems.append(f"contact {k} (object {cd['object']}, t = {cd['t_start_s']:.2f} s, "
-                            f"{cd['duration_s']:.2f} s) never engaged the admittance (the estimator's gate stayed shut)")
+            if cd["pushed_s"] >= PUSHED_S:  # (an operator who does not push has nothing to admit)
+                problems.append(f"contact {k} (object {cd['object']}, t = {cd['t_start_s']:.2f} s, "
+                                f"{cd['duration_s']:.2f} s, pushed {cd['pushed_s']:.2f} s) never engaged the "
+                                f"admittance (the estimator's gate stayed shut)")
         elif not (cd["K_rel_error_end"] <= K_TOL):
             problems.append(f"contact {k} (object {cd['object']}): K^ ended {cd['K_hat_end']:.4g} N/m against "
                             f"{cd['K_true']:.4g} N/m ({100 * cd['K_rel_error_end']:.3g} % off, limit "

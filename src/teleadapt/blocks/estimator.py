@@ -52,7 +52,14 @@ Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
     forgetting the hold's constant regressor forgot what the push had taught about ``K``,
     and 0.7 N of drift over 14 s took ``K^`` from 500 to 144 N/m. ``q = (dt / T_c)^2``
     gives ``c`` a memory of about ``T_c``. With ``lambda = 1`` the prior ``P(0)`` never fades:
-    it must be uninformative (the robust rule's ``p0 = 1e8``).
+    it must be uninformative (the robust rule's ``p0 = 1e8``). The walk is then read as the
+    sensor's drift, not as the object moving: a fourth parameter ``c0``, the offset at the reset,
+    has no regressor of its own and does not walk (``C0`` and its covariances ``PC``, the same
+    Kalman update; a fixed-point smoother of ``c``), and the rest position the loop uses is
+    ``x_e = x0 - c0 / K`` (with ``x0 - c / K`` the surface ran out with 0.5 N of drift over a
+    13 s hold and took the follower off the object while the operator pushed, docs/robustness.md).
+    ``theta``, ``P`` and the predictions are those of the 3-parameter filter: ``c0`` never feeds
+    back.
 (e) *inside only* (``update_inside``, applied by the reference block, which knows the
     contact state and the object's normal): a sample updates only while the axis is in
     contact and the follower is at or inside the surface (its last position before the force
@@ -94,7 +101,9 @@ averaged normalised residual exceeds ``gate_close_residual`` or ``K^`` falls bel
 State layout (``estimator_state``): shape ``(3, N_STATE)`` float64, one row per axis; the
 columns are the module constants ``THETA`` (3 columns, normalised ``[K l, B v, c]``),
 ``P`` (9 columns, row-major 3x3, normalised), ``X0`` (m), ``N_UPD``, ``X_LO``, ``X_HI`` (m),
-``RESID`` (N), ``RESID_AVG``, ``GATE``, ``FROZEN``, ``FROZEN_RUN``, ``RESID_MS`` (N^2).
+``RESID`` (N), ``RESID_AVG``, ``GATE``, ``FROZEN``, ``FROZEN_RUN``, ``RESID_MS`` (N^2), ``F_LO``,
+``F_HI`` (N), ``C0`` (N) and ``PC`` (4 columns: ``c0``'s covariance with ``theta`` and its variance,
+normalised; used only while ``offset_walk > 0``).
 """
 
 from __future__ import annotations
@@ -140,7 +149,9 @@ FROZEN_RUN = 20  # consecutive frozen steps (for the automatic reset at contact 
 RESID_MS = 21  # exponentially averaged squared residual, N^2
 F_LO = 22  # smallest force seen by an update since reset, N
 F_HI = 23  # largest force seen by an update since reset, N
-N_STATE = 24
+C0 = 24  # the offset at the reset, smoothed by every later update (guard d's fixed point), N
+PC = 25  # 4 columns: covariance of C0 with [K l, B v, c] and its variance, normalised
+N_STATE = 29
 
 # --- output columns of estimator_outputs ---------------------------------------------------
 OUT_K = 0  # K^ clipped >= 0, N/m
@@ -397,6 +408,11 @@ def estimator_reset(p, state, axis, x0):
     row[RESID_MS] = 0.0
     row[F_LO] = 1e300  # finite "none yet": the state stays finite (the first update sets both)
     row[F_HI] = -1e300
+    row[C0] = 0.0  # c at the reset: c0 = c, fully correlated with it
+    row[PC + 0] = 0.0
+    row[PC + 1] = 0.0
+    row[PC + 2] = p.p0
+    row[PC + 3] = p.p0
 
 
 @njit(cache=True)
@@ -456,6 +472,13 @@ def estimator_step(p, state, axis, x, xdot, f):
     row[THETA + 0] += l0 * e  # eq. 46
     row[THETA + 1] += l1 * e
     row[THETA + 2] += l2 * e
+    if p.offset_walk > 0.0:
+        # guard (d)'s fixed point: c0, the offset at the reset, has no regressor of its own
+        # (it is not in phi^T theta) and does not walk; it learns through its covariance
+        # with theta, so that later changes of c that the walk explains stay out of it
+        g3 = row[PC + 0] * f0 + row[PC + 1] * f1 + row[PC + 2] * f2
+        l3 = g3 / den
+        row[C0] += l3 * e
     # eq. 48: P - L phi^T P = P - L (P phi)^T, symmetrised
     q00 = p00 - l0 * g0
     q11 = p11 - l1 * g1
@@ -478,6 +501,11 @@ def estimator_step(p, state, axis, x, xdot, f):
     row[P + 6] = q02 * scale
     row[P + 7] = q12 * scale
     row[P + 8] = q22 * scale + p.offset_walk  # guard (d)
+    if p.offset_walk > 0.0:
+        row[PC + 0] = (row[PC + 0] - l3 * g0) * scale
+        row[PC + 1] = (row[PC + 1] - l3 * g1) * scale
+        row[PC + 2] = (row[PC + 2] - l3 * g2) * scale
+        row[PC + 3] = (row[PC + 3] - l3 * g3) * scale
     # gate bookkeeping
     row[N_UPD] += 1.0
     if x < row[X_LO]:
@@ -549,8 +577,9 @@ def estimator_outputs(p, state, axis, out):
     axis : int
         0, 1 or 2.
     out : (N_OUT,) float64 ndarray
-        Receives ``[K^ >= 0 (N/m), B^ >= 0 (N s/m), x_e (m), trace(P), gate (1.0 open / 0.0 closed)]``. ``x_e = x0 - c / K^`` with the unclipped ``K^``;
-        it is ``x0`` while ``K^ <= 1e-9 N/m`` (not identified).
+        Receives ``[K^ >= 0 (N/m), B^ >= 0 (N s/m), x_e (m), trace(P), gate (1.0 open / 0.0 closed)]``. ``x_e = x0 - c / K^`` with the unclipped ``K^``
+        (``c0`` instead of ``c`` while ``offset_walk > 0``, guard d); it is ``x0`` while
+        ``K^ <= 1e-9 N/m`` (not identified).
     """
     row = state[axis]
     k = row[THETA + 0] / p.position_scale
@@ -558,6 +587,8 @@ def estimator_outputs(p, state, axis, out):
     c = row[THETA + 2]
     out[OUT_K] = k if k > 0.0 else 0.0
     out[OUT_B] = b if b > 0.0 else 0.0
+    if p.offset_walk > 0.0:
+        c = row[C0]  # the rest position at the reset: the walk since then is the sensor's drift
     out[OUT_XE] = row[X0] - c / k if k > 1e-9 else row[X0]
     out[OUT_TRACE] = row[P + 0] + row[P + 4] + row[P + 8]
     out[OUT_GATE] = row[GATE]

@@ -69,7 +69,7 @@ from teleadapt.blocks.estimator import (
 )
 from teleadapt.blocks.filters import ButterworthParams, LimiterParams, butterworth_reset, butterworth_step, limiter_step
 from teleadapt.blocks.profiles import MIN_JERK_PEAK, min_jerk_rates
-from teleadapt.blocks.selection import ADMIT, EV_ENTER, EV_EXIT, EV_NONE, EV_TRUST, LEARN, SelectionParams, selection_update
+from teleadapt.blocks.selection import ADMIT, EV_DISTRUST, EV_ENTER, EV_EXIT, EV_NONE, EV_TRUST, LEARN, SelectionParams, selection_update
 
 __all__ = ["ReferenceParams", "ReferenceState", "reference_state", "reference_step", "reference_kernel", "OUTPUTS",
            "force_limit_torque"]
@@ -97,6 +97,7 @@ _FORCE_LIMIT_SHARE = 0.90
 
 #: the release's least back-off speed while the operator pulls away, m/s
 _RELEASE_SPEED_MIN = 0.01
+_UPDATE_PUSH_SHARE = 0.35
 
 #: output ports, in the order of the signal bus
 OUTPUTS = ("X_r", "Xd_r", "Xdd_r", "X_adm", "sel", "K_hat", "B_hat", "xe_hat", "gate", "P_trace", "K_used", "B_used")
@@ -271,8 +272,22 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # the object pushes and cannot pull: where the estimate predicts no push (the
                 # follower leaves faster than the damper lets the surface follow, f = 0) the
                 # linear law does not hold either (without this test object 1's first touch, whose
-                # damper lets go, left K^ at 498 N/m and B^ at 9.4 N s/m)
-                use = n * estimator_predict(est_p, est, a, X_f[a], Xd_f[a]) > 0.0
+                # damper lets go, left K^ at 498 N/m and B^ at 9.4 N s/m). Under the robust rule
+                # at least 0.35 of the entry threshold: below it the sensor cannot tell a touch from
+                # its residual bias (a follower hovering at the surface read 0.15 N of bias
+                # there, and those samples ran K^ from 684 to 10 N/m in 0.5 s)
+                fmin = 0.0
+                if robust:
+                    sig_e = np.sqrt(rob[a, 1] / (2.0 * sp.noise_window - 1.0))
+                    fmin = sp.enter_force if sp.enter_force > sp.noise_k * sig_e else sp.noise_k * sig_e
+                    fmin *= _UPDATE_PUSH_SHARE
+                use = n * estimator_predict(est_p, est, a, X_f[a], Xd_f[a]) > fmin
+            if use and state == ADMIT and sp.release_pull and n * F_hf[a] < sp.leave_force and (
+                    n * (X_m[a] - surf[a]) < 0.0 or n * (X_m[a] - X_f[a]) < -sp.exit_margin):
+                # the operator lets go of a trusted contact: what the follower reads on its way
+                # out is the release, with whatever the sensor drifted meanwhile (1 N after 13 s
+                # at 0.04 N/s: read as contact while the follower withdrew 16 mm, K^ 1165 -> 23 N/m)
+                use = False
             if use:
                 estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
             else:
@@ -378,6 +393,12 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 elif state == LEARN and gate:
                     new = ADMIT
                     ev = EV_TRUST
+                elif state == ADMIT and not gate:
+                    # the estimate no longer fits (its gate closed): learn again, not an
+                    # admittance on what is left of it (K^ at gate_k_min held the reference
+                    # 5 mm off the object through a 2 N push)
+                    new = LEARN
+                    ev = EV_DISTRUST
         else:
             new, ev = selection_update(sp, state, fm, fh_n, leader_pen, leader_lead, gate)
         if ev == EV_ENTER:
@@ -393,6 +414,14 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 lead = n * (X_f[a] - X_r[a])  # X_r: last tick's reference
                 if lead > rob[a, 5]:
                     rob[a, 5] = lead
+        elif ev == EV_DISTRUST:
+            # bumpless: the learning phase's penetration from the reference before the
+            # back-offs, against the onset point; the estimator starts afresh from here
+            xr0 = X_r[a] + n * (rob[a, 4] + rob[a, 5])
+            surf[a] = rob[a, 10]
+            pen[a] = n * (xr0 - surf[a])
+            estimator_reset(est_p, est, a, X_f[a])
+            estimator_outputs(est_p, est, a, est_out[a])
         elif ev == EV_TRUST:
             surf[a] = est_out[a, OUT_XE]
             trusted[a, 0] = est_out[a, OUT_K]

@@ -95,6 +95,14 @@ by it. A contact also ends when the follower and the mapped leader are both ``ex
 outside the onset position and the reading is below half the entry threshold, whatever the
 operator's force.
 
+A trusted contact whose estimator gate closes (its residual grew or ``K^`` fell under
+``gate_k_min``) goes back to learning (``EV_DISTRUST``): bumpless, from the reference before the
+back-offs against the onset point, the estimator reset there; an admittance on what was left of
+the estimate (``K^`` at 10 N/m) held the follower 5 mm off the object through a 2 N push. While
+the operator lets go of a trusted contact (under ``leave_force``, the mapped leader outside the
+surface or ``exit_margin`` behind the follower) the estimate is not updated: what the follower
+reads on its way out is the release plus whatever the sensor drifted meanwhile.
+
 ``jerk_max`` (finite): the mapped leader acceleration the free reference feeds forward is
 rate limited (an Omni hitting a joint stop is an acceleration step).
 """
@@ -106,7 +114,7 @@ from typing import NamedTuple
 from numba import njit
 
 __all__ = ["FREE", "LEARN", "ADMIT", "SelectionParams", "selection_params", "selection_update",
-           "EV_NONE", "EV_ENTER", "EV_TRUST", "EV_EXIT"]
+           "EV_NONE", "EV_ENTER", "EV_TRUST", "EV_EXIT", "EV_DISTRUST"]
 
 FREE = 0
 LEARN = 1
@@ -116,6 +124,7 @@ EV_NONE = 0
 EV_ENTER = 1
 EV_TRUST = 2
 EV_EXIT = 3
+EV_DISTRUST = 4  # ADMIT -> LEARN: the estimator's gate closed (robust rule)
 
 
 class SelectionParams(NamedTuple):
