@@ -97,6 +97,10 @@ _FORCE_LIMIT_SHARE = 0.90
 
 #: the release's least back-off speed while the operator pulls away, m/s
 _RELEASE_SPEED_MIN = 0.01
+
+#: under the robust rule a sample updates the estimate only where it predicts at least this share
+#: of the entry threshold (guard e; 0.5 kept a pure spring's B^ over 0.5 N s/m for 3.8 s under
+#: 0.05 N of noise, 0.25 let a hover on a residual bias take K^ 52 % off, docs/robustness.md)
 _UPDATE_PUSH_SHARE = 0.35
 
 #: output ports, in the order of the signal bus
