@@ -167,6 +167,14 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
 
 
 @njit(cache=True, inline="always")
+def _entry_threshold(sp, var):
+    """The averaged force that enters a contact: ``max(enter_force, noise_k sigma)``, ``sigma`` the
+    noise of the ``noise_window`` average from the raw variance ``var`` (N^2)."""
+    sig = np.sqrt(var / (2.0 * sp.noise_window - 1.0))
+    return sp.noise_k * sig if sp.noise_k * sig > sp.enter_force else sp.enter_force
+
+
+@njit(cache=True, inline="always")
 def _start_transfer(X_r, active, anchor, t0, Tb, a, X_m, vmax, t_min, t):
     """Begin a bumpless transfer of axis ``a`` from the current reference to the mapped leader."""
     d0 = X_m[a] - X_r[a]
@@ -282,9 +290,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # there, and those samples ran K^ from 684 to 10 N/m in 0.5 s)
                 fmin = 0.0
                 if robust:
-                    sig_e = np.sqrt(rob[a, 1] / (2.0 * sp.noise_window - 1.0))
-                    fmin = sp.enter_force if sp.enter_force > sp.noise_k * sig_e else sp.noise_k * sig_e
-                    fmin *= _UPDATE_PUSH_SHARE
+                    fmin = _UPDATE_PUSH_SHARE * _entry_threshold(sp, rob[a, 1])
                 use = n * estimator_predict(est_p, est, a, X_f[a], Xd_f[a]) > fmin
             if use and state == ADMIT and sp.release_pull and n * F_hf[a] < sp.leave_force and (
                     n * (X_m[a] - surf[a]) < 0.0 or n * (X_m[a] - X_f[a]) < -sp.exit_margin):
@@ -320,9 +326,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     rob[a, 7] += 1.0
                     nv = rob[a, 7] if rob[a, 7] < 500.0 else 500.0
                     rob[a, 1] += (dv * dv - rob[a, 1]) / nv
-            sig = np.sqrt(rob[a, 1] / (2.0 * w - 1.0))
-            if sp.noise_k * sig > thr:
-                thr = sp.noise_k * sig
+            thr = _entry_threshold(sp, rob[a, 1])
         if robust:
             # the operator no longer pushes (and, once trusted, the mapped leader is outside):
             # let go; while learning, not pushing is enough (a touch that is not pushed on is
