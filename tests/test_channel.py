@@ -55,7 +55,9 @@ def test_loop_delays_each_direction_by_the_configured_time(obj1):
 def test_observer_energy_is_the_integral_of_the_port_powers(obj1):
     """E_l, E_f against the sums of -(tau - h) . qd dt, h = C(q, qd) qd + g(q) of the nominal arms
     (the robot models, not the loop's kernels), from the trace's joint states and torques; the end
-    ports E_end_l, E_end_f against the sums of F_h . Xd_l dt and -F_e,measured . Xd_f dt."""
+    ports E_end_l, E_end_f against the work of the tick's port force, held over the tick, along
+    the joint step the arm took: (J^T k S F_h) . (q_n+1 - q_n) at the hand (the operator's force
+    as forwarded, against the mapped velocity), -(J^T F_e,measured) . (q_n+1 - q_n) at the object."""
     sc = obj1.override({"duration": 5.5, "channel.delay_s": 0.03})
     tr = simulate(sc)
     arms = models(sc)
@@ -68,10 +70,16 @@ def test_observer_energy_is_the_integral_of_the_port_powers(obj1):
         P = -np.sum((tau - h) * qd, axis=1)
         np.testing.assert_allclose(tr[key], np.cumsum(P) * sc.dt, rtol=1e-6, atol=1e-9 * np.abs(P).sum() * sc.dt)
     # the Cartesian rows are the tick's own measurements (taken before its physics); the object
-    # port counts the axes the contact logic holds in contact (sel > 0)
-    for key, P in (("E_end_l", np.sum(tr["F_h"] * tr["Xd_l"], axis=1)),
-                   ("E_end_f", -np.sum(tr["F_em"] * tr["Xd_f"] * (tr["sel"] != 0), axis=1))):
-        np.testing.assert_allclose(tr[key], np.cumsum(P) * sc.dt, rtol=1e-9, atol=1e-12 * np.abs(P).sum() * sc.dt)
+    # port counts the axes the contact logic holds in contact (sel > 0); a row's energy counts
+    # the ticks before it
+    w = np.asarray(sc.mapping.scale) * sc.mapping.force_scale
+    for key, arm, q0, F in (("E_end_l", arms["leader_nominal"], sc.leader.q0, w * tr["F_h"]),
+                            ("E_end_f", arms["follower_nominal"], sc.follower.q0,
+                             -tr["F_em"] * (tr["sel"] != 0))):
+        q = np.concatenate([np.asarray(q0, float)[None], tr[f"q_{key[-1]}"]])
+        W = np.array([(arm.jacob0(q[k])[:3].T @ F[k]) @ (q[k + 1] - q[k]) for k in range(len(F))])
+        E = np.concatenate([[0.0], np.cumsum(W)[:-1]])
+        np.testing.assert_allclose(tr[key], E, rtol=1e-9, atol=1e-12 * np.abs(W).sum())
     assert np.ptp(tr["E_l"]) > 1e-3 and np.ptp(tr["E_f"]) > 1e-3
     assert np.ptp(tr["E_end_l"]) > 0.1 and np.ptp(tr["E_end_f"]) > 1e-4  # the start, the first 2 N push (0.34 mJ)
     m = compute_metrics(tr)
@@ -126,8 +134,8 @@ def test_the_robust_rule_bounds_the_force_of_a_delay_destabilised_loop_and_the_l
     2026-12-17; now the follower, swinging up to 60 mm ahead of its delayed reference, is held to
     the approach speed and does not reach the object in 7 s), but the loop still generates energy
     (-17 J at the actuators, -8.4 J at the ends) and the operator meets 58 N; with the passivity
-    layer on it is bounded, reaches the object, and its ledger holds to -0.68 mJ (measured;
-    docs/channel.md: the stiff leader's limit cycle against the hand lets energy out within ticks).
+    layer on it is bounded, reaches the object, and its ledger holds to rounding (the port guard;
+    -0.68 mJ before it, when the stiff leader's limit cycle let energy out within ticks).
     Unstable as in the maps (docs/channel.md): a force above ten times the 2 N push."""
     sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0})
     off = compute_metrics(simulate(sc))
@@ -135,14 +143,15 @@ def test_the_robust_rule_bounds_the_force_of_a_delay_destabilised_loop_and_the_l
     assert max(off["F_e_max_N"], off["F_h_max_N"]) > 20.0 and off["F_e_max_N"] < 1000  # the operator pushes 2 N
     assert off["energy_ports_min_J"] < -10 and off["energy_min_J"] < -5
     assert on["finite"] and max(on["F_e_max_N"], on["F_h_max_N"]) < 20.0 and on["F_e_max_N"] > 1.5
-    assert -1e-3 < on["energy_min_J"] < 0.0 and on["dissipated_J"] > 0
+    assert on["energy_min_J"] >= -1e-12 and on["dissipated_J"] > 0
 
 
 def test_the_layer_keeps_a_delay_destabilised_loop_bounded(obj1):
     """100 ms each way with a stiff leader (K_p = 10 000), the paper's contact rule (no force
     safety layer): unbounded without the layer (25 kN); bounded with the default layer (end
-    ports, the position-modifying controller), which keeps the follower on the leader in free
-    space (< 2 mm RMS; measured 1.1 mm) and its ledger to -0.68 mJ; bounded also with the
+    ports, the position-modifying controller and the port guard), which keeps the follower on the
+    leader in free space (< 3 mm RMS; measured 2.2 mm, 1.1 mm before the guard) and its ledger to
+    rounding (-0.68 mJ before the guard); bounded also with the
     first layer (actuator ports, joint damping, strict split: explicit keys), whose dissipation
     is the damping it recorded and whose ledger holds exactly, at 30 mm of free-space error."""
     sc = obj1.override({"duration": 7.0, "channel.delay_s": 0.1, "leader.gains.kp": 10000.0,
@@ -151,7 +160,7 @@ def test_the_layer_keeps_a_delay_destabilised_loop_bounded(obj1):
     assert off["F_e_max_N"] > 1000 and off["energy_min_J"] < -1e3  # the operator pushes 2 N at most
     on = compute_metrics(simulate(sc.override({"channel.passivity": "tdpa"})))
     assert on["finite"] and max(on["F_e_max_N"], on["F_h_max_N"]) < 20.0
-    assert -1e-3 < on["energy_min_J"] and on["dissipated_J"] > 0 and on["position_error_free_rms_m"] < 2e-3
+    assert on["energy_min_J"] >= -1e-12 and on["dissipated_J"] > 0 and on["position_error_free_rms_m"] < 3e-3
     tr = simulate(sc.override({"channel.passivity": "tdpa", "channel.tdpa_ports": "actuators",
                                "channel.tdpa_controller": "damping", "channel.tdpa_damping_ratio": 10.0,
                                "channel.tdpa_local_share": 0.0}))
@@ -168,14 +177,15 @@ def test_the_layer_keeps_a_delay_destabilised_loop_bounded(obj1):
 def test_the_position_controller_does_not_chatter_on_a_stiff_object(obj1):
     """20 000 N/m at zero delay, the layer on: joint damping at the actuators fights the follower's
     servo pressing into the object and the two chatter (350 N measured); the position-modifying
-    controller lets the servo's target slip instead: bounded at the operator's 2 N, ledger kept to
-    -1.4 uJ (the leader's compensator, untrained, drives the Omni against the hand at the start)."""
+    controller lets the servo's target slip instead: bounded at the operator's 2 N, the ledger to
+    rounding (-1.4 uJ before the port guard: the leader's compensator, untrained, drove the Omni
+    against the hand at the start)."""
     sc = obj1.override({"duration": 7.0, "objects.0.stiffness": 20000.0, "channel.passivity": "tdpa"})
     new = compute_metrics(simulate(sc))
     old = compute_metrics(simulate(sc.override({"channel.tdpa_ports": "actuators", "channel.tdpa_controller": "damping",
                                                 "channel.tdpa_damping_ratio": 10.0, "channel.tdpa_local_share": 0.0})))
     assert old["F_e_max_N"] > 100.0
-    assert new["F_e_max_N"] < 3.0 and new["energy_min_J"] >= -1e-5 and new["contact_time_s"] > 1.0
+    assert new["F_e_max_N"] < 3.0 and new["energy_min_J"] >= -1e-12 and new["contact_time_s"] > 1.0
     assert abs(new["force_error_steady_rel"]) < 0.05
 
 
@@ -217,8 +227,11 @@ def test_the_followers_target_never_slips():
     """paper-envelope variant 44: the same tool without noise. The follower's servo is what holds
     the arm up where its model lacks the load; while its target could slip, the layer let the
     tool sink 150 mm into the 50 N/m object (63.5 N sustained, 768 N at a bounce). The follower's
-    controller now only scales its active torque and damps: the run stays healthy (measured 2.8 N
-    sustained) and the follower's servo target is the reference's inverse kinematics, unslipped."""
+    controller now only scales its active torque, damps and, as the port guard, pulls back along
+    the port's force: the run stays healthy (measured 2.6 N sustained). With a local share of 1
+    (the follower may give the object only what the object gave back) the follower's controller
+    works through every contact (measured 0.96 J), and its servo target is still the reference's
+    inverse kinematics, unslipped."""
     from teleadapt.sweep import plan
 
     p = plan("paper-envelope")
@@ -226,13 +239,40 @@ def test_the_followers_target_never_slips():
     assert v["follower.perturbation.payload_kg"] == 10.0 and v["follower.compensator.enabled"] is False
     assert v["sensor.noise_std"] == 0.0 and v["objects.0.stiffness"] == 50.0
     sc = p.scenarios[44].override({"channel.passivity": "tdpa"})
-    tr = simulate(sc)
-    m = compute_metrics(tr)
+    m = compute_metrics(simulate(sc))
     assert m["healthy"], m["problems"]
-    assert m["sustained_force_max_N"] < 4.0 and tr["D_f"][-1] > 0.0  # the follower's controller acted
+    assert m["sustained_force_max_N"] < 4.0
+    # the guard's prediction carries what the model missed of the last step (the 10 kg it lacks):
+    # -0.33 mJ without, -0.62 uJ with it (the leader's start: friction its model lacks)
+    assert m["energy_min_J"] > -1e-6
+    sc = sc.override({"channel.tdpa_local_share": 1.0})
+    tr = simulate(sc)
+    assert tr["D_f"][-1] > 0.1 and compute_metrics(tr)["sustained_force_max_N"] < 4.0  # the follower's controller acted
     # a slip would show as a joint-target offset that the reference does not explain
     arm = models(sc)["follower_nominal"]
-    k = np.flatnonzero(tr["sel"][:, 0] == 2)[::500]  # in admittance on object 1
+    k = np.flatnonzero(tr["sel"][:, 0] != 0)[::500]  # in contact with object 1
     assert len(k) > 5
     for i in k:
         np.testing.assert_allclose(arm.fkine(tr["q_ft"][i]), tr["X_r"][i], atol=1e-6)
+
+
+@pytest.mark.parametrize("over", [{"leader.gains.kp": 100000.0, "channel.delay_s": 0.2},
+                                  {"leader.gains.kp": 10000.0, "channel.delay_s": 0.0},
+                                  {"objects.0.stiffness": 100.0},
+                                  {"operator.kh": 5000.0, "channel.delay_s": 0.05}])
+def test_the_port_guard_holds_the_ledger(obj1, over):
+    """The worst ledgers of the maps before the port guard (docs/channel.md): the stiff leader's
+    limit cycle against the hand (-0.16 J at K_p 100 000, -0.7 mJ at 10 000) and the softest
+    object without delay (-6.1 mJ). The guard predicts the tick's port work from the model and
+    yields along the port's force where it would exceed the side's budget: with the model exact
+    the ledger holds to rounding, the forces stay bounded, and what the guard took is in D; and
+    the sum of both sides' ledgers is what each side's budget bounds (a side lets out at most
+    half its own input and half the other's as received)."""
+    sc = obj1.override({"duration": 7.0, "record_every": 1, "channel.passivity": "tdpa", **over})
+    tr = simulate(sc)
+    m = compute_metrics(tr)
+    assert m["finite"] and max(m["F_e_max_N"], m["F_h_max_N"]) < 20.0
+    assert m["energy_min_J"] >= -1e-12
+    off = compute_metrics(simulate(sc.override({"channel.passivity": "off"})))
+    assert off["energy_min_J"] < -1e-4  # the loop without the layer lets energy out at its ends
+    assert tr["D_l"][-1] + tr["D_f"][-1] > 0.0

@@ -52,11 +52,14 @@ from teleadapt.blocks.passivity import (
     PC_END_L,
     PC_OFF_F,
     PC_OFF_L,
+    PC_PREV_F,
+    PC_PREV_L,
     PC_R_F,
     PC_R_L,
     N_PC,
     PassivityParams,
     apply_target_offset,
+    port_guard,
     side_pc,
 )
 from teleadapt.blocks.operator import S_FSTAR, S_XH, OperatorParams, operator_force, operator_intent_step
@@ -73,6 +76,7 @@ from teleadapt.blocks.side import (
     target_kernel,
     torque_kernel,
 )
+from teleadapt.robots.dh import friction_into
 
 __all__ = ["LoopParams", "LoopState", "GuardParams", "CHANNELS", "VECTORS", "SCALARS", "V", "N_VEC", "N_REC",
            "advance", "channel_index", "make_state", "record_step"]
@@ -154,9 +158,10 @@ SCALARS = (
     ("lost_bwd", "-", "backward packets lost or dropped out of order so far"),
     ("delay_fwd", "s", "age of the forward packet in use (delay seen this tick)"),
     ("delay_bwd", "s", "age of the backward packet in use (delay seen this tick)"),
-    ("E_end_l", "J", "passivity observer, leader end port (the hand): energy into the network, sum of F_h . Xd_l dt"),
-    ("E_end_f", "J", "passivity observer, follower end port (the object): energy into the network, sum of "
-     "-F_e,measured . Xd_f dt over the axes in contact"),
+    ("E_end_l", "J", "passivity observer, leader end port (the hand): energy into the network, the sum over ticks "
+                "of the held F_h's work along the leader's step, (J_l^T F_h) . (q_l' - q_l)"),
+    ("E_end_f", "J", "passivity observer, follower end port (the object): energy into the network, the sum over "
+     "ticks of the held -F_e,measured's work along the follower's step, over the axes in contact"),
     ("heat_l", "N^2", "the Omni's motors' heat state: |J^-T tau_l|^2 low-passed with safety.leader_heat_tau_s; as it "
      "reaches safety.leader_force_continuous^2 the tip force limit derates to that rating (0 while it is off)"),
 )
@@ -502,6 +507,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     dt = P.dt
     substeps = P.substeps
     h = dt / substeps
+    kappa = (substeps + 1.0) / (2.0 * substeps)  # the share of a held acceleration's step, semi-implicit Euler
     for _k in range(n_ticks):
         tick = tick_a[0]
         t = tick * dt
@@ -548,11 +554,18 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
         # space is no flow: 0.3 N of noise at the follower's speed read as 70 mJ in 13 s)
         for i in range(3):
             f_tmp2[i] = F_em[i] if r_mode[i] != 0.0 else 0.0
-        sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_END_F, PC_D_F, PC_OFF_F, PC_R_F, f_eout[0], f_tau, f_h, f_qd,
-                                 f_M, f_e, f_ei, f_kp, f_kv, f_ki, f_uN, f_tmp2, f_Xd, -1.0, dt)
+        sc[SC.alpha_f] = side_pc(pp, pcs, PC_EIN_F, PC_END_F, PC_D_F, PC_OFF_F, PC_R_F, PC_PREV_F, f_eout[0], f_tau,
+                                 f_h, f_q, f_qd, f_M, f_e, f_ei, f_kp, f_kv, f_ki, f_uN, -1.0, dt)
         if flim_last:
             held = force_limit_torque(fl_gain, fl_rate, fl_damp, fl_max, fl_margin, r_normal, r_has, F_em, f_X, f_Xd,
                                       r_rob, f_J, f_tau, f_ei, f_e, dt, F_lim)
+        if pp.on and pp.ends:
+            friction_into(f_nom, f_qd, f_tmp)
+        if port_guard(pp, pcs, PC_END_F, PC_D_F, PC_R_F, PC_PREV_F, PC_OFF_F, f_eout[0], f_tau, f_h, f_tmp, f_q, f_qd,
+                      f_M, f_J, f_tmp2, F_em, f_e, f_ei, f_kp, f_ki, mp.S, mp.force_scale, -1.0, dt, kappa) > 0.0 and not held:
+            held = True  # the servo does not wind up against the guard
+            for i in range(3):
+                f_ei[i] -= f_e[i] * dt
         if _saturate(f_tau, tmax_f) and not held:
             for i in range(3):  # the controller respects the actuator: no wind-up against its limit
                 f_ei[i] -= f_e[i] * dt
@@ -573,11 +586,15 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
                      l_e, l_ed, l_edd, l_ei, l_ffv, l_Phi, l_nnin)
         torque_kernel(l_nom, l_nnp, l_nns, l_nnin, l_Phi, l_uN, l_ffv, l_e, l_ed, l_ei, l_kp, l_kv, l_ki,
                       l_acc, l_qd, l_wk, l_M, l_h, l_J, F_h, l_tau)
-        sc[SC.alpha_l] = side_pc(pp, pcs, PC_EIN_L, PC_END_L, PC_D_L, PC_OFF_L, PC_R_L, b_eout[0], l_tau, l_h, l_qd,
-                                 l_M, l_e, l_ei, l_kp, l_kv, l_ki, l_uN, F_h, l_Xd, 1.0, dt)
+        sc[SC.alpha_l] = side_pc(pp, pcs, PC_EIN_L, PC_END_L, PC_D_L, PC_OFF_L, PC_R_L, PC_PREV_L, b_eout[0], l_tau,
+                                 l_h, l_q, l_qd, l_M, l_e, l_ei, l_kp, l_kv, l_ki, l_uN, 1.0, dt)
+        if pp.on and pp.ends:
+            friction_into(l_nom, l_qd, l_tmp)
+        guard_l = port_guard(pp, pcs, PC_END_L, PC_D_L, PC_R_L, PC_PREV_L, PC_OFF_L, b_eout[0], l_tau, l_h, l_tmp, l_q,
+                             l_qd, l_M, l_J, F_h, F_h, l_e, l_ei, l_kp, l_ki, mp.S, mp.force_scale, 1.0, dt, kappa) > 0.0
         lim_l = _limit_tip_force(l_tau, l_J, l_Jt, fmax_l, fcont_l, heat_c_l, sc, SC.heat_l, l_dmin, l_lmax,
                                  l_tmp)  # the Omni's force ratings
-        if _saturate(l_tau, tmax_l) or lim_l:
+        if _saturate(l_tau, tmax_l) or lim_l or guard_l:
             for i in range(3):  # no wind-up against the actuator's limit
                 l_ei[i] -= l_e[i] * dt
         # 9. both plants over the tick with the control held, semi-implicit Euler sub-steps:

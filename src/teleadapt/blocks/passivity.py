@@ -5,9 +5,14 @@ position-modifying controllers of position-position architectures; docs/channel.
 Two port choices (``ports``), both always observed:
 
 * **end ports** (the default): the network is everything between the hand and the object, the
-  channel, both controllers and both arms; its ports are the hand, power into the network
-  ``F_h . Xd_l``, and the object, ``-F_e,measured . Xd_f`` on the axes the contact logic holds in
-  contact (the loop passes the masked force; a noisy reading in free space is no flow) (W). The hand and the object are
+  channel, both controllers and both arms; its ports are the hand, ``(k S F_h) . Xd_l`` into the
+  network (the operator's force as the channel forwards it, ``k R F_h``, against the leader's
+  velocity as the mapping sends it, ``R S Xd_l``: eq. 9 scales motion by 2.8-4.3 and forwards
+  force 1:1, and an unweighted budget starved the follower's push), and the object,
+  ``-F_e,measured . Xd_f`` on the axes the contact logic holds in contact (the loop passes the
+  masked force; a noisy reading in free space is no flow). Each tick the observer counts the
+  work of the last tick's port force, held over the tick as the plant holds it, along the joint
+  step the arm took: ``(sgn J^T F_p)_{n-1} . (q_n - q_{n-1})``. The hand and the object are
   passive; the arms' inertia and friction are inside, so a heavy follower moving in free space
   costs the network nothing, and what it owes the operator is what it gives the object;
 * **actuator ports** (the first layer): the network is the channel with both controllers, its
@@ -26,8 +31,9 @@ on the other side as it knows it,
 Summed over both sides, ``E_out <= E_in`` (a received ``E_in`` is an older value of a growing
 sum): the network is passive. At the actuators the observer sees the torque before the
 controller changes it, so what the controller took (``D``) is credited; at the ends it sees the
-flows after. With the end ports the controller acts one tick before the port sees the effect,
-so the excess ``W`` is forecast by this tick's outflow.
+flows after. With the end ports steps 1-3 act on the excess ``W`` of what was observed,
+forecast by the last tick's outflow, and step 4 (:func:`port_guard`) on the model's prediction
+of this tick's work.
 
 Controllers (``position``), for an excess ``W > 0``, in this order until ``W`` is met:
 
@@ -43,6 +49,11 @@ Controllers (``position``), for an excess ``W > 0``, in this order until ``W`` i
 3. joint damping ``tau -= alpha qd``, ``alpha = W / (dt |qd|^2)``, at most
    ``ratio * min_i M_ii / dt`` (an explicit damper reverses the velocity within a tick above 1
    and is unstable above 2; measured: 1 let a 500 Hz limit cycle grow, 2 unstable; 0.5).
+
+4. the port guard (:func:`port_guard`, end ports): the model predicts the tick's joint step
+   and the port's work; where it would exceed the side's budget the leader's target slips by
+   the share that meets it, then the arm yields along the port's force, ``tau += g c``, at
+   most until its step along ``c`` stops. With the model exact the ledger holds to rounding.
 
 With the end ports the slip, which is for good, acts only in ticks where energy flows out at
 the port, and only at the leader: the follower's controller is steps 2 and 3 (a heavy tool
@@ -69,13 +80,17 @@ from numba import njit
 
 __all__ = ["PassivityParams", "passivity_params", "side_pc", "apply_target_offset", "PC_EIN_L", "PC_EOUT_L",
            "PC_EIN_F", "PC_EOUT_F", "PC_D_L", "PC_D_F", "PC_ALPHA_L", "PC_ALPHA_F", "PC_OFF_L", "PC_OFF_F", "PC_R_L",
-           "PC_R_F", "PC_END_L", "PC_END_F", "N_PC", "CONTROLLERS", "PORTS"]
+           "PC_R_F", "PC_END_L", "PC_END_F", "PC_PREV_L", "PC_PREV_F", "N_PC", "port_guard", "CONTROLLERS", "PORTS"]
 
 PC_EIN_L, PC_EOUT_L, PC_EIN_F, PC_EOUT_F, PC_D_L, PC_D_F, PC_ALPHA_L, PC_ALPHA_F = range(8)
 PC_OFF_L, PC_OFF_F = 8, 11  # (3,) joint-target offsets of the position-modifying controller, rad
 PC_R_L, PC_R_F = 14, 15  # energy its drift compensation has charged to the side's budget, J
 PC_END_L, PC_END_F = 16, 18  # (E_in, E_out) of the end ports: the hand, the object
-N_PC = 20
+# per side, the last tick's: the end port's joint-space force (3,) and joint state (3,), whose
+# held work over the tick's joint step the observer counts; the guard's predicted joint step
+# (3,); 1 once these are set
+PC_PREV_L, PC_PREV_F = 20, 30
+N_PC = 40
 
 #: ``channel.tdpa_controller``: what a side's passivity controller changes
 CONTROLLERS = ("damping", "position")
@@ -140,13 +155,13 @@ def _take(tau, x0, x1, x2, X, W, dt, pc, i_d):
 
 
 @njit(cache=True)
-def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, ei, kp, kv, ki, uN, Fp, Vp, sgn, dt):
+def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, i_prev, remote_in, tau, h, q, qd, M, e, ei, kp, kv, ki, uN, sgn, dt):
     """One side's observer and passivity controller; returns the damping added (N m s/rad).
 
     ``e``, ``ei`` (the servo's error and its integral), the gains and ``uN`` (the compensator's
-    output) are read, and ``e``, ``ei`` shrunk, only by the position-modifying controller; ``Fp``,
-    ``Vp`` are the end port's force and velocity, ``sgn`` the sign that makes ``sgn Fp . Vp`` the
-    power into the network (leader +1, the hand's force; follower -1, the force on the object)."""
+    output) are read, and ``e``, ``ei`` shrunk, only by the position-modifying controller. The
+    end port's last force and joint state are those :func:`port_guard` stored a tick ago; ``sgn``
+    is +1 at the leader, -1 at the follower."""
     n = tau.shape[0]
     P = 0.0
     for i in range(n):
@@ -155,11 +170,12 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
         pc[i_act] += P * dt
     else:
         pc[i_act + 1] -= P * dt
-    # the end port: the force on the hand or the object and the tip's velocity
+    # the end port: the work of the last tick's port force, held over the tick (as the plant
+    # holds it), along the joint step the arm took, ``c_{n-1} . (q_n - q_{n-1})``
     Pe = 0.0
     for i in range(3):
-        Pe += Fp[i] * Vp[i]
-    Pe *= sgn
+        Pe += pc[i_prev + i] * (q[i] - pc[i_prev + 3 + i])
+    Pe /= dt
     if Pe > 0.0:
         pc[i_end] += Pe * dt
     else:
@@ -252,3 +268,115 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, remote_in, tau, h, qd, M, e, 
     for i in range(n):
         tau[i] -= alpha * qd[i]
     return alpha
+
+
+@njit(cache=True)
+def port_guard(pp, pc, i_end, i_d, i_r, i_prev, i_off, remote_in, tau, h, fric, q, qd, M, J, Fp, Fa, e, ei, kp, ki, S,
+               fs, sgn, dt, kappa):
+    """The end port's guarantee (step 4), then the port's force and joint state for the next
+    tick's observer; returns the energy it took this tick (J).
+
+    ``c = sgn J^T F_p`` is the port's force in joint space (``F_p`` the hand's force on the
+    leader, ``sgn`` +1; the measured force on the object on the axes in contact, -1). The plant
+    holds the torque and the port force over the tick, so the model predicts the tick's joint
+    step, ``dq = dt qd + kappa dt^2 M^-1 (tau - h + fric + c)`` (``kappa = (S + 1) / (2 S)``
+    for ``S`` semi-implicit Euler sub-steps), and the work the port will see, ``c . dq``.
+    Where it would take the side's ledger below its budget, the least torque in the model's
+    inertia metric that meets it, ``tau += g c``, is added: the arm yields along the port's
+    force (at most it stops the joint step's share along ``c``). With the model exact and one
+    sub-step the ledger then holds to rounding."""
+    # the hand's port is counted as the follower sees the operator: the forwarded force
+    # k R F_h against the mapped velocity R S Xd_l, i.e. (k S F_h) . Xd_l
+    w0, w1, w2 = (fs * S[0], fs * S[1], fs * S[2]) if sgn > 0.0 else (1.0, 1.0, 1.0)
+    c0 = sgn * (J[0, 0] * w0 * Fp[0] + J[1, 0] * w1 * Fp[1] + J[2, 0] * w2 * Fp[2])
+    c1 = sgn * (J[0, 1] * w0 * Fp[0] + J[1, 1] * w1 * Fp[1] + J[2, 1] * w2 * Fp[2])
+    c2 = sgn * (J[0, 2] * w0 * Fp[0] + J[1, 2] * w1 * Fp[1] + J[2, 2] * w2 * Fp[2])
+    took = 0.0
+    if pp.on and pp.ends:
+        # the model's inverse inertia (symmetric 3 x 3, by cofactors)
+        m00, m01, m02, m11, m12, m22 = M[0, 0], M[0, 1], M[0, 2], M[1, 1], M[1, 2], M[2, 2]
+        i00 = m11 * m22 - m12 * m12
+        i01 = m02 * m12 - m01 * m22
+        i02 = m01 * m12 - m02 * m11
+        i11 = m00 * m22 - m02 * m02
+        i12 = m01 * m02 - m00 * m12
+        i22 = m00 * m11 - m01 * m01
+        det = m00 * i00 + m01 * i01 + m02 * i02
+        if det > 0.0:
+            # the external force on the arm as measured, sgn J^T F_a (all axes; the port counts
+            # the axes in contact)
+            f0 = sgn * (J[0, 0] * Fa[0] + J[1, 0] * Fa[1] + J[2, 0] * Fa[2])
+            f1 = sgn * (J[0, 1] * Fa[0] + J[1, 1] * Fa[1] + J[2, 1] * Fa[2])
+            f2 = sgn * (J[0, 2] * Fa[0] + J[1, 2] * Fa[1] + J[2, 2] * Fa[2])
+            r0 = tau[0] - h[0] + fric[0] + f0
+            r1 = tau[1] - h[1] + fric[1] + f1
+            r2 = tau[2] - h[2] + fric[2] + f2
+            k2 = kappa * dt * dt / det
+            # what the model did not predict of the last step (a load it lacks, the true force
+            # against the measured one) is taken to act again in this one
+            u0, u1, u2 = 0.0, 0.0, 0.0
+            if pc[i_prev + 9] > 0.0:
+                u0 = q[0] - pc[i_prev + 3] - pc[i_prev + 6]
+                u1 = q[1] - pc[i_prev + 4] - pc[i_prev + 7]
+                u2 = q[2] - pc[i_prev + 5] - pc[i_prev + 8]
+            d0 = dt * qd[0] + k2 * (i00 * r0 + i01 * r1 + i02 * r2) + u0
+            d1 = dt * qd[1] + k2 * (i01 * r0 + i11 * r1 + i12 * r2) + u1
+            d2 = dt * qd[2] + k2 * (i02 * r0 + i12 * r1 + i22 * r2) + u2
+            Wp = c0 * d0 + c1 * d1 + c2 * d2  # the work the port will see this tick
+            budget = pp.share * pc[i_end] + (1.0 - pp.share) * remote_in - pc[i_end + 1] - pc[i_r]
+            short = -budget - Wp
+            if short > -Wp:
+                # a ledger already short (the model is not the plant) is not made good by
+                # driving the arm along the force: at most the step along c stops
+                short = -Wp
+            if short > 0.0 and pp.position and sgn > 0.0:
+                # first the slip (the leader's): the servo's spring torque s = M^ (K_p e + K_i int e)
+                # loses lam s for good, so that neither the servo nor its compensator pushes back
+                p0 = kp[0] * e[0] + ki[0] * ei[0]
+                p1 = kp[1] * e[1] + ki[1] * ei[1]
+                p2 = kp[2] * e[2] + ki[2] * ei[2]
+                s0 = m00 * p0 + m01 * p1 + m02 * p2
+                s1 = m01 * p0 + m11 * p1 + m12 * p2
+                s2 = m02 * p0 + m12 * p1 + m22 * p2
+                G = -k2 * (c0 * (i00 * s0 + i01 * s1 + i02 * s2) + c1 * (i01 * s0 + i11 * s1 + i12 * s2)
+                           + c2 * (i02 * s0 + i12 * s1 + i22 * s2))
+                if G > 0.0:
+                    lam = short / G
+                    if lam > 1.0:
+                        lam = 1.0
+                    tau[0] -= lam * s0
+                    tau[1] -= lam * s1
+                    tau[2] -= lam * s2
+                    d0 -= lam * k2 * (i00 * s0 + i01 * s1 + i02 * s2)
+                    d1 -= lam * k2 * (i01 * s0 + i11 * s1 + i12 * s2)
+                    d2 -= lam * k2 * (i02 * s0 + i12 * s1 + i22 * s2)
+                    for i in range(3):
+                        pc[i_off + i] -= lam * e[i]
+                        e[i] *= 1.0 - lam
+                        ei[i] *= 1.0 - lam
+                    pc[i_d] += lam * G
+                    took += lam * G
+                    short -= lam * G
+            if short > 0.0:
+                cmc = k2 * (c0 * (i00 * c0 + i01 * c1 + i02 * c2) + c1 * (i01 * c0 + i11 * c1 + i12 * c2)
+                            + c2 * (i02 * c0 + i12 * c1 + i22 * c2))
+                if cmc > 0.0:
+                    g = short / cmc
+                    tau[0] += g * c0
+                    tau[1] += g * c1
+                    tau[2] += g * c2
+                    d0 += g * k2 * (i00 * c0 + i01 * c1 + i02 * c2)
+                    d1 += g * k2 * (i01 * c0 + i11 * c1 + i12 * c2)
+                    d2 += g * k2 * (i02 * c0 + i12 * c1 + i22 * c2)
+                    took += short
+                    pc[i_d] += short
+            pc[i_prev + 6] = d0 - u0  # the model's own prediction
+            pc[i_prev + 7] = d1 - u1
+            pc[i_prev + 8] = d2 - u2
+            pc[i_prev + 9] = 1.0
+    pc[i_prev] = c0
+    pc[i_prev + 1] = c1
+    pc[i_prev + 2] = c2
+    for i in range(3):
+        pc[i_prev + 3 + i] = q[i]
+    return took
