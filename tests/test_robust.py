@@ -646,12 +646,14 @@ def test_the_surface_is_the_offset_at_the_onset_and_the_walk_since_is_drift():
     assert xe - walked > 2e-4  # the drift's 0.25 N over 800 N/m: 0.31 mm out
 
 
-def test_a_distrusted_estimate_learns_again_and_the_second_push_presses():
+def test_the_second_push_presses_in_admittance_under_drift():
     """envelope-interior variant 20 (0.23 N of noise, 0.039 N/s of drift, 7.2 kg, 1480 N/m,
     0.5 N first push): the drifted reading ran K^ down to gate_k_min during the pull-away and
     the axis stayed in admittance on it, so the second, 2 N push held the follower 5 mm off the
-    object (true force 0 for 6 s). Now the pull-away's samples are not used and a closed gate
-    sends the axis back to learning: the second push presses the object."""
+    object (true force 0 for 6 s). Now the pull-away's samples are not used (the trusted
+    release, and a sample counts only where the contact push predicted without the drift walked
+    since the onset reaches 0.35 of the entry threshold): the second push presses the object, in
+    admittance, on an estimate that never needed distrust (K^ ends 23 % off, 53 % before)."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
@@ -661,11 +663,47 @@ def test_a_distrusted_estimate_learns_again_and_the_second_push_presses():
     t, fe = tr.t, tr["F_e"][:, 0]
     second = (t > 19.0) & (t < 23.5)
     assert fe[second].mean() > 1.0
+    assert tr["sel"][second, 0].min() == 2  # the second push in admittance
+    m = compute_metrics(tr)
+    assert m["false_contact_max_s"] <= 0.3 and m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0
+
+
+def test_a_distrusted_estimate_learns_again():
+    """envelope-interior variant 13 (10 kg tool, 2266 N/m, 0.5 N pushes, 0.009 N/s of drift):
+    in the second contact the operator barely pushes and the follower drifts off the surface in
+    admittance; the samples there (inside the estimated surface, which runs out as K^ falls)
+    take K^ from 253 to 59 N/m, the gate closes, and the axis goes from admittance back to
+    learning (EV_DISTRUST), bumpless, with the estimator reset: the next push teaches it again,
+    and K^ ends within 10 % (5.6 % measured)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    tr = simulate(p.scenarios[13])
     sel = tr["sel"][:, 0]
-    assert np.any((sel[1:] == 1) & (sel[:-1] == 2))  # admittance -> learning when the gate closed
-    assert sel[second].min() == 2  # the second push in admittance
-    # (K^ still ends 53 % off: the contact never ended, so the sensor was never re-tared, and
-    # the drift of 22 s, 0.86 N, is in the offset the learning phase restarted from)
+    k = np.flatnonzero((sel[1:] == 1) & (sel[:-1] == 2)) + 1  # admittance -> learning
+    assert len(k) == 1 and tr["gate"][k[0], 0] == 0.0
+    m = compute_metrics(tr)
+    assert m["healthy"], m["problems"]
+    last = m["contacts"][-1]
+    assert last["t_start_s"] < tr.t[k[0]] < last["t_start_s"] + last["duration_s"] and last["admittance"]
+    assert last["K_rel_error_end"] < 0.1
+
+
+def test_the_pull_away_of_a_drifted_hold_keeps_the_estimate():
+    """envelope-interior variant 30 (0.033 N/s of drift, 723 N/m, a light second contact): at
+    the pull-away the follower leaves the surface while the reading stays at the drift walked
+    since the contact's onset (0.23 N on average, under 0.08 N of noise). The walked estimate predicted that reading as a push,
+    and those samples ran K^ from 568 to 363 N/m in 0.5 s; the contact push without the walk
+    predicts none, and K^ holds while the follower withdraws."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    tr = simulate(p.scenarios[30])
+    t = tr.t
+    w = (t > 24.25) & (t < 24.75)
+    assert np.all(tr["sel"][w, 0] == 2) and tr["F_em"][w, 0].mean() > 0.2 and np.all(tr["F_e"][w, 0] == 0.0)
+    assert tr["X_f"][w, 0].max() - tr["X_f"][w, 0].min() > 5e-4  # the follower withdraws
+    assert np.ptp(tr["K_hat"][w, 0]) == 0.0
 
 
 def test_a_light_hold_with_a_residual_bias_keeps_its_estimate():
@@ -674,13 +712,15 @@ def test_a_light_hold_with_a_residual_bias_keeps_its_estimate():
     surface, where the reading is the residual bias (0.15 N). Samples outside the object but
     inside the walked estimate ran K^ from 684 to 10 N/m, and the admittance then struck the
     object at 6.6 N (6.09 N sustained against a 2 N bound). Now a sample counts only where the
-    estimate predicts at least 0.35 of the entry threshold (K^ ends 14.5 % off, not 70 %)."""
+    estimate predicts at least 0.35 of the entry threshold as the contact's push (without the
+    drift walked since the onset): K^ ends 5.6 % off (14.5 % with the walked offset, 70 % before
+    the threshold)."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
     m = compute_metrics(simulate(p.scenarios[13]))
     assert m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0
-    assert all(c["K_rel_error_end"] < 0.2 for c in m["contacts"] if c["admittance"]), m["problems"]
+    assert all(c["K_rel_error_end"] < 0.1 for c in m["contacts"] if c["admittance"]), m["problems"]
 
 
 def test_a_contact_the_operator_does_not_push_is_not_asked_for_admittance():

@@ -64,7 +64,9 @@ Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
     contact state and the object's normal): a sample updates only while the axis is in
     contact and the follower is at or inside the surface (its last position before the force
     read as a touch; the outer of that and ``x^_e`` once 10 updates ran), and where the
-    estimate predicts a push (the object cannot pull). The spring-damper law holds
+    estimate predicts a push (the object cannot pull; under the robust rule at least 0.35 of
+    the entry threshold, and the contact's push, :func:`estimator_predict_contact`, without
+    the drift the offset walked since the reset). The spring-damper law holds
     only in contact: a bounce off a stiff object or the pull-away at the end gives samples
     of zero force outside it, which the force freeze (a) let through under sensor noise
     (0.3 N on 50 000 N/m: ``K^`` 63 % low) and under a drifted reading (K^ 47 % low after
@@ -123,6 +125,7 @@ __all__ = [
     "estimator_step",
     "estimator_hold",
     "estimator_predict",
+    "estimator_predict_contact",
     "estimator_outputs",
     "estimator_theta",
     "N_STATE",
@@ -549,6 +552,16 @@ def estimator_predict(p, state, axis, x, xdot):
     row = state[axis]
     return ((x - row[X0]) / p.position_scale * row[THETA + 0] + xdot / p.velocity_scale * row[THETA + 1]
             + 1.0 * row[THETA + 2])
+
+
+@njit(cache=True)
+def estimator_predict_contact(p, state, axis, x, xdot):
+    """The contact force the estimate predicts at ``(x, xdot)`` (N): :func:`estimator_predict`
+    with the offset at the reset, ``c0``, for ``c`` while ``offset_walk > 0`` (guard d): the walk
+    since the reset is the sensor's drift, which a follower off the surface still reads."""
+    row = state[axis]
+    c = row[C0] if p.offset_walk > 0.0 else row[THETA + 2]
+    return (x - row[X0]) / p.position_scale * row[THETA + 0] + xdot / p.velocity_scale * row[THETA + 1] + c
 
 
 @njit(cache=True)

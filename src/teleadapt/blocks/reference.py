@@ -64,6 +64,7 @@ from teleadapt.blocks.estimator import (
     estimator_hold,
     estimator_outputs,
     estimator_predict,
+    estimator_predict_contact,
     estimator_reset,
     estimator_step,
 )
@@ -288,10 +289,14 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # at least 0.35 of the entry threshold: below it the sensor cannot tell a touch from
                 # its residual bias (a follower hovering at the surface read 0.15 N of bias
                 # there, and those samples ran K^ from 684 to 10 N/m in 0.5 s)
-                fmin = 0.0
                 if robust:
-                    fmin = _UPDATE_PUSH_SHARE * _entry_threshold(sp, rob[a, 1])
-                use = n * estimator_predict(est_p, est, a, X_f[a], Xd_f[a]) > fmin
+                    # the contact's push, without the drift the offset walked since the onset: a
+                    # follower leaving the surface still reads that drift (0.35 N after 5 s at
+                    # 0.033 N/s, and those samples ran K^ from 568 to 363 N/m in 0.5 s)
+                    use = n * estimator_predict_contact(est_p, est, a, X_f[a], Xd_f[a]) > (
+                        _UPDATE_PUSH_SHARE * _entry_threshold(sp, rob[a, 1]))
+                else:
+                    use = n * estimator_predict(est_p, est, a, X_f[a], Xd_f[a]) > 0.0
             if use and state == ADMIT and sp.release_pull and n * F_hf[a] < sp.leave_force and (
                     n * (X_m[a] - surf[a]) < 0.0 or n * (X_m[a] - X_f[a]) < -sp.exit_margin):
                 # the operator lets go of a trusted contact: what the follower reads on its way
