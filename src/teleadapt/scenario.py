@@ -281,7 +281,7 @@ class Estimator(_M):
     position_scale: float = Field(0.01, gt=0.0, le=10.0, description="regressor scale of the penetration, m")
     velocity_scale: float = Field(0.1, gt=0.0, le=100.0, description="regressor scale of the velocity, m/s")
     force_threshold: float = Field(0.0, ge=0.0, le=100.0, description="freeze below this |force|, N (paper rule: 0.2; the robust rule chooses samples by position instead, update_inside)")
-    offset_memory: float = Field(1.0, ge=0.0, le=1e4, description="the offset of the force model as a random walk with about this memory, s: a drifting force reading moves the offset, not K^ (0: off, the paper rule)")
+    offset_memory: float = Field(0.3, ge=0.0, le=1e4, description="the offset of the force model as a random walk with about this memory, s: a drifting force reading moves the offset, not K^ (0: off, the paper rule)")
     update_inside: bool = Field(True, description="update only while the axis is in contact, the follower at or inside the surface (its last position before the force read as a touch, or the estimated surface once 10 updates ran) and the estimate predicting a push there; off, the paper rule: every sample with |force| >= force_threshold")
     p_max: float = Field(1.0, gt=0.0, description="covariance trace bound (paper rule: 10)")
     gate_min_updates: int = Field(50, ge=1, description="updates since the contact onset before the gate may open")
