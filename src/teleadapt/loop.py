@@ -159,7 +159,8 @@ SCALARS = (
     ("delay_fwd", "s", "age of the forward packet in use (delay seen this tick)"),
     ("delay_bwd", "s", "age of the backward packet in use (delay seen this tick)"),
     ("E_end_l", "J", "passivity observer, leader end port (the hand): energy into the network, the sum over ticks "
-                "of the held F_h's work along the leader's step, (J_l^T F_h) . (q_l' - q_l)"),
+                "of the held operator force's work along the leader's step, counted as forwarded against the mapped "
+                "motion, (J_l^T k S F_h) . (q_l' - q_l)"),
     ("E_end_f", "J", "passivity observer, follower end port (the object): energy into the network, the sum over "
      "ticks of the held -F_e,measured's work along the follower's step, over the axes in contact"),
     ("heat_l", "N^2", "the Omni's motors' heat state: |J^-T tau_l|^2 low-passed with safety.leader_heat_tau_s; as it "
