@@ -154,6 +154,25 @@ def _take(tau, x0, x1, x2, X, W, dt, pc, i_d):
     return f, W - f * X * dt
 
 
+@njit(cache=True, inline="always")
+def _spring_torque(M, kp, ki, e, ei):
+    """The servo's spring torque ``s = M^ (K_p e + K_i int e)`` (step 1's and the guard's slip)."""
+    p0 = kp[0] * e[0] + ki[0] * ei[0]
+    p1 = kp[1] * e[1] + ki[1] * ei[1]
+    p2 = kp[2] * e[2] + ki[2] * ei[2]
+    return (M[0, 0] * p0 + M[0, 1] * p1 + M[0, 2] * p2, M[1, 0] * p0 + M[1, 1] * p1 + M[1, 2] * p2,
+            M[2, 0] * p0 + M[2, 1] * p1 + M[2, 2] * p2)
+
+
+@njit(cache=True, inline="always")
+def _slip_target(pc, i_off, e, ei, lam):
+    """The joint target slips toward the arm by ``lam`` of the error, for good (an offset)."""
+    for i in range(3):
+        pc[i_off + i] -= lam * e[i]
+        e[i] *= 1.0 - lam
+        ei[i] *= 1.0 - lam
+
+
 @njit(cache=True)
 def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, i_prev, remote_in, tau, h, q, qd, M, e, ei, kp, kv, ki, uN, sgn, dt):
     """One side's observer and passivity controller; returns the damping added (N m s/rad).
@@ -203,19 +222,11 @@ def side_pc(pp, pc, i_act, i_end, i_d, i_off, i_r, i_prev, remote_in, tau, h, q,
     slip = not (pp.ends and Pe >= 0.0) and sgn > 0.0
     if pp.position:
         # 1. the slip: the servo's spring torque s = M^ (K_p e + K_i int e), its power S = s . qd
-        p0 = kp[0] * e[0] + ki[0] * ei[0]
-        p1 = kp[1] * e[1] + ki[1] * ei[1]
-        p2 = kp[2] * e[2] + ki[2] * ei[2]
-        s0 = M[0, 0] * p0 + M[0, 1] * p1 + M[0, 2] * p2
-        s1 = M[1, 0] * p0 + M[1, 1] * p1 + M[1, 2] * p2
-        s2 = M[2, 0] * p0 + M[2, 1] * p1 + M[2, 2] * p2
+        s0, s1, s2 = _spring_torque(M, kp, ki, e, ei)
         S = s0 * qd[0] + s1 * qd[1] + s2 * qd[2]
         if slip and W > 0.0 and S > 0.0:
             lam, W = _take(tau, s0, s1, s2, S, W, dt, pc, i_d)
-            for i in range(3):
-                pc[i_off + i] -= lam * e[i]
-                e[i] *= 1.0 - lam
-                ei[i] *= 1.0 - lam
+            _slip_target(pc, i_off, e, ei, lam)
         if W > 0.0:
             # 2. what the slip could not take: the rest of the controller's active torque,
             # a = tau - h - M^ u_N + M^ K_v qd (all but the model's bias, the compensator's
@@ -332,12 +343,7 @@ def port_guard(pp, pc, i_end, i_d, i_r, i_prev, i_off, remote_in, tau, h, fric, 
             if short > 0.0 and pp.position and sgn > 0.0:
                 # first the slip (the leader's): the servo's spring torque s = M^ (K_p e + K_i int e)
                 # loses lam s for good, so that neither the servo nor its compensator pushes back
-                p0 = kp[0] * e[0] + ki[0] * ei[0]
-                p1 = kp[1] * e[1] + ki[1] * ei[1]
-                p2 = kp[2] * e[2] + ki[2] * ei[2]
-                s0 = m00 * p0 + m01 * p1 + m02 * p2
-                s1 = m01 * p0 + m11 * p1 + m12 * p2
-                s2 = m02 * p0 + m12 * p1 + m22 * p2
+                s0, s1, s2 = _spring_torque(M, kp, ki, e, ei)
                 G = -k2 * (c0 * (i00 * s0 + i01 * s1 + i02 * s2) + c1 * (i01 * s0 + i11 * s1 + i12 * s2)
                            + c2 * (i02 * s0 + i12 * s1 + i22 * s2))
                 if G > 0.0:
@@ -350,10 +356,7 @@ def port_guard(pp, pc, i_end, i_d, i_r, i_prev, i_off, remote_in, tau, h, fric, 
                     d0 -= lam * k2 * (i00 * s0 + i01 * s1 + i02 * s2)
                     d1 -= lam * k2 * (i01 * s0 + i11 * s1 + i12 * s2)
                     d2 -= lam * k2 * (i02 * s0 + i12 * s1 + i22 * s2)
-                    for i in range(3):
-                        pc[i_off + i] -= lam * e[i]
-                        e[i] *= 1.0 - lam
-                        ei[i] *= 1.0 - lam
+                    _slip_target(pc, i_off, e, ei, lam)
                     pc[i_d] += lam * G
                     took += lam * G
                     short -= lam * G
