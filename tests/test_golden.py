@@ -24,15 +24,19 @@ make_golden = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(make_golden)
 
 RTOL = 1e-9
+#: tolerance against golden files written in another environment (another CPU or numeric
+#: library version: make_golden.environment), relative to each signal's scale; measured
+#: differences up to 8.3e-6 (make_golden's docstring)
+RTOL_OTHER_ENV = 1e-4
 
 
-def _close(a, b, atol):
+def _close(a, b, atol, rtol=RTOL):
     a = np.asarray(a, float)
     b = np.asarray(b, float)
     same_nan = np.array_equal(np.isnan(a), np.isnan(b))
     same_inf = np.array_equal(np.isinf(a), np.isinf(b)) and np.array_equal(a[np.isinf(a)], b[np.isinf(b)])
     f = np.isfinite(a) & np.isfinite(b)
-    ok = np.abs(a[f] - b[f]) <= RTOL * np.abs(b[f]) + atol
+    ok = np.abs(a[f] - b[f]) <= rtol * np.abs(b[f]) + atol
     return same_nan and same_inf and bool(np.all(ok))
 
 
@@ -48,16 +52,21 @@ def test_preset_matches_golden_trace(name, rule):
     now = make_golden.summarize(tr)
     names = {k.split("/", 1)[1] for k in gold.files if k.startswith("rows/")}
     assert names <= set(tr.names()), f"signals lost: {sorted(names - set(tr.names()))}"
+    # the writer's environment: rounding for rounding; another CPU or library version: RTOL_OTHER_ENV
+    env = make_golden.environment()
+    written = str(gold["meta/environment"]) if "meta/environment" in gold.files else "unknown"
+    rtol = RTOL if written == env else RTOL_OTHER_ENV
     bad = []
     for sig in sorted(names):
         g_rows, g_stat = gold[f"rows/{sig}"], gold[f"stat/{sig}"]
-        # absolute floor: 1e-9 of the signal's own scale (a zero crossing has no relative error)
+        # absolute floor: rtol of the signal's own scale (a zero crossing has no relative error)
         scale = np.nanmax(np.abs(np.where(np.isfinite(g_rows), g_rows, 0.0))) if g_rows.size else 0.0
-        atol = RTOL * max(scale, 1e-300)
-        if not _close(now[f"rows/{sig}"], g_rows, atol):
+        atol = rtol * max(scale, 1e-300)
+        if not _close(now[f"rows/{sig}"], g_rows, atol, rtol):
             bad.append(f"{sig} (rows)")
         n = len(tr)
         st_atol = np.array([atol * n, atol * atol * n + 2 * atol * scale * n, atol, atol, 0.0])[:, None]
-        if not _close(now[f"stat/{sig}"], g_stat, st_atol):
+        if not _close(now[f"stat/{sig}"], g_stat, st_atol, rtol):
             bad.append(f"{sig} (full-rate statistics)")
-    assert not bad, f"{name}: signals differ from the golden trace: {', '.join(bad)}"
+    assert not bad, (f"{name}: signals differ from the golden trace (relative tolerance {rtol:g}; written in "
+                     f"{written}, run in {env}): {', '.join(bad)}")

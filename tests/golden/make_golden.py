@@ -11,6 +11,14 @@ Each file holds, per recorded signal, every ``STRIDE``-th row of the full-rate t
 full-rate column statistics (sum, sum of squares, min, max over the whole run, NaN-aware), so a
 one-tick difference anywhere in the run shows up although only a subsample is stored.
 Regenerate only for a deliberate change of results, written in docs/deviations.md.
+
+Each file also records the environment that wrote it (:func:`environment`: the CPU numba
+compiles for and the numeric libraries' versions). The loop's arithmetic is the same
+everywhere, but the machine code is not: on another CPU or library version the traces differ
+by rounding that the closed loop carries on (measured 2026-12-21: up to 8.3e-6 of a signal's
+scale, B^ of paper-ideal-object2, between the files' writer and an AMD EPYC ``znver3`` host
+with numba 0.68.1, numpy 2.4.6, scipy 1.17.1). ``tests/test_golden.py`` holds the writer's
+environment to 1e-9 and any other to ``RTOL_OTHER_ENV``.
 """
 
 from __future__ import annotations
@@ -22,6 +30,21 @@ from pathlib import Path
 import numpy as np
 
 STRIDE = 20
+
+
+def environment() -> str:
+    """The CPU numba compiles for (name and a digest of its features) and the versions of
+    numba, llvmlite, numpy and scipy, as one string."""
+    import hashlib
+
+    import llvmlite
+    import llvmlite.binding as llb
+    import numba
+    import scipy
+
+    feats = hashlib.sha1(llb.get_host_cpu_features().flatten().encode()).hexdigest()[:12]
+    return (f"cpu={llb.get_host_cpu_name()}:{feats} numba={numba.__version__} llvmlite={llvmlite.__version__} "
+            f"numpy={np.__version__} scipy={scipy.__version__}")
 HERE = Path(__file__).resolve().parent
 #: golden set -> (folder, scenario override)
 SETS = {"robust": (HERE, {}), "paper": (HERE / "paper-rule", {"contact_rule": "paper"})}
@@ -60,6 +83,7 @@ def main(which: str = "robust") -> None:
         tr = simulate(load_scenario(name).override(override))
         data = summarize(tr)
         data["meta/commit"] = np.array(commit)
+        data["meta/environment"] = np.array(environment())
         data["meta/ticks"] = np.array(tr.meta["ticks"])
         np.savez_compressed(folder / f"{name}.npz", **data)
         print(name, tr.meta["ticks"], "ticks", file=sys.stderr)
