@@ -367,14 +367,20 @@ def test_k_hat_is_right_where_the_spring_damper_law_holds(case, K_err_old):
 
 @pytest.mark.slow
 def test_the_relaxed_gate_engages_the_admittance_under_heavy_noise():
-    """0.3 N of noise on 500 N/m never reaches the 1 % K^ standard error: after 0.5 s the gate
-    accepts 5 %, every contact reaches admittance and K^ ends within 10 %; with the relaxed limit
-    off the gate stays shut."""
+    """0.3 N of noise on 500 N/m: a still light touch never reaches the 1 % K^ standard error.
+    After 0.5 s the gate accepts 5 %, every contact reaches admittance and K^ ends within 10 %
+    (measured 0.86 and 1.04 s after the onsets). With the relaxed limit off the learning phase's
+    probe still excites the estimate to 1 % (2.6 and 3.3 s); with the probe off too the gate
+    stays shut."""
     noise = {"sensor.noise_std": 0.3}
     m = _session(**noise)
     assert m["contacts_n"] >= 2 and m["contacts_admittance_all"], m["problems"]
     assert all(c["K_rel_error_end"] <= 0.10 for c in m["contacts"])
-    shut = _session(**noise, **{"estimator.gate_relaxed_k_std": 0.0})
+    strict = _session(**noise, **{"estimator.gate_relaxed_k_std": 0.0})
+    assert strict["contacts_admittance_all"], strict["problems"]
+    assert all(c["K_rel_error_end"] <= 0.03 for c in strict["contacts"])
+    assert min(c["admittance_after_s"] for c in strict["contacts"]) > max(c["admittance_after_s"] for c in m["contacts"])
+    shut = _session(**noise, **{"estimator.gate_relaxed_k_std": 0.0, "selection.probe_noise_k": 0.0})
     assert not shut["contacts_admittance_all"]
 
 
@@ -746,3 +752,67 @@ def test_a_contact_the_operator_does_not_push_is_not_asked_for_admittance():
     text = " ".join(h["problems"])
     assert "contact 2" in text and "never engaged the admittance" in text
     assert "contact 1" not in text
+
+
+def test_the_learning_probe_opens_the_gate_of_a_light_noisy_touch():
+    """envelope-interior variant 46 (0.16 N of noise, 8.3 kg, 205 N/m, a 0.5 N first push):
+    the learning phase's light touch is constant, so nothing moves the penetration and K^'s
+    standard error stays 8-10 % (the relaxed gate asks for 5 %) for the whole 13 s contact. The
+    probe's dither (2 sigma of the noise, 4 Hz, after 0.5 s with the gate shut) excites it: the
+    gate opens, K^ ends within 10 %, and the dither's crest stays under the force limit. Off
+    (``probe_noise_k = 0``) the gate stays shut through the contact."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    v = p.variants[46]
+    assert v["sensor.noise_std"] > 0.15 and v["operator.actions.2.profile"][0][1] == 0.5
+    first = []
+    for k in (2.0, 0.0):
+        tr = simulate(p.scenarios[46].override({"selection": {"probe_noise_k": k}}))
+        m = compute_metrics(tr)
+        first.append((tr, m, m["contacts"][0]))
+    (tr, m, c), (_, m_off, c_off) = first
+    assert c_off["duration_s"] > 10.0 and not c_off["admittance"]  # shut for the whole contact
+    assert c["admittance"] and c["admittance_after_s"] < 4.0 and c["K_rel_error_end"] <= 0.10
+    assert m["healthy"], m["problems"]
+    # the probe ran before the gate opened: the follower's position moved at 4 Hz there
+    t = tr.t
+    k0 = np.searchsorted(t, c["t_start_s"])
+    k1 = k0 + int(round(c["admittance_after_s"] / tr.meta["dt"]))
+    xd = tr["Xd_r"][k0:k1, 0]
+    assert np.abs(xd).max() > 0.005
+    # under the force limit (2 x 0.5 N + 1 N) through the learning phase, and sustained too
+    fe = tr["F_e"][k0:k1, 0]
+    assert fe.max() < 2.0 and m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0
+
+
+def test_a_released_light_touch_lets_go_by_its_estimate():
+    """envelope-interior variant 46 again, its first contact's release (16.4 s): the reading
+    carries 0.3 N of drift out, and before the withdrawal that ends a learning contact counted
+    the full exit_margin (5 mm at the release's 10 mm/s: a contact state 0.39 s with nothing
+    inside). Now it counts from the surface the untrusted estimate puts F_onset / K^ outside
+    the onset point (its lower bound), once K^'s standard error is under 25 %; with the probe
+    off the gate stays shut there and this path alone ends it."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    tr = simulate(p.scenarios[46].override({"selection": {"probe_noise_k": 0.0}}))
+    m = compute_metrics(tr)
+    c = m["contacts"][0]
+    assert not c["admittance"] and 16.0 < c["t_start_s"] + c["duration_s"] < 16.8
+    assert m["false_contact_max_s"] <= 0.3
+
+
+def test_no_contact_begins_while_the_follower_withdraws():
+    """envelope-interior variant 38 (0.23 N of noise, 0.034 N/s of drift, 64 N/m): at the end
+    of the second push the follower withdraws at 20 mm/s and the reading carries 0.2-0.3 N of
+    the contact's drift out; a noise peak entered a new contact 40 ms after the release, held
+    0.5 s with nothing inside. A static object's force only falls while the follower leaves it:
+    no entry while it withdraws faster than 5 mm/s."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    tr = simulate(p.scenarios[38])
+    m = compute_metrics(tr)
+    assert m["false_contact_max_s"] <= 0.3 and m["unhandled_contact_max_s"] <= 0.1
+    assert all(c["t_start_s"] < 24.3 for c in m["contacts"])  # nothing after the release

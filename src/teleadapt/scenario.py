@@ -337,6 +337,11 @@ class Selection(_M):
     noise_window: float = Field(10.0, ge=1.0, le=1e4, description="samples of the exponential force average that entry and exit decide on (1: the raw reading, the paper rule)")
     press_entry: bool = Field(True, description="register a contact whenever the follower presses, wherever the mapped leader is (off, the paper rule: only when the mapped leader is not more than exit_margin behind)")
     release_pull: bool = Field(True, description="when the operator no longer pushes and the mapped leader is outside, aim at zero force and back off until the force is below half the entry threshold (docs/robustness.md; off: the paper rule)")
+    probe_noise_k: float = Field(2.0, ge=0.0, le=100.0, description="the learning phase's probe: while the operator pushes and the estimator's gate stays shut probe_after s, a penetration dither of this many standard deviations of the reading's noise (at least probe_force_min) excites K (robust rule, docs/robustness.md; 0: off, the paper rule)")
+    probe_force_min: float = Field(0.1, ge=0.0, le=100.0, description="the probe's least force amplitude, N")
+    probe_after: float = Field(0.5, ge=0.0, le=1e4, description="learning with the gate shut this long before the probe starts, s")
+    probe_hz: float = Field(4.0, gt=0.0, le=100.0, description="the probe's frequency, Hz")
+    probe_speed_max: float = Field(0.03, gt=0.0, le=10.0, description="the probe's largest speed, m/s (its amplitude is capped to probe_speed_max / (2 pi probe_hz))")
 
 
 class Safety(_M):
@@ -441,7 +446,8 @@ PAPER_CONTACT_RULE: dict[str, dict] = {
     "sensor": {"tare": "none", "tare_still_speed": 1.0e-3},
     "estimator": {"forgetting": 0.90, "p0": 1.0e4, "force_threshold": 0.2, "offset_memory": 0.0, "update_inside": False, "p_max": 10.0, "gate_max_residual": 0.02, "gate_close_residual": 0.1, "gate_relaxed_k_std": 0.0,
                   "gate_min_force_range": 0.0, "residual_force_floor": 1.0},
-    "selection": {"debounce": 1, "noise_k": 0.0, "noise_window": 1.0, "press_entry": False, "release_pull": False},
+    "selection": {"debounce": 1, "noise_k": 0.0, "noise_window": 1.0, "press_entry": False, "release_pull": False,
+                  "probe_noise_k": 0.0},
     "safety": {"max_force": 0.0, "push_factor": 0.0, "approach_speed_max": 0.0, "approach_zone": 0.0, "lead_margin": 0.0,
                "accel_jerk_max": 0.0, "landing_force": 0.0, "force_gain": 0.0, "force_rate": 0.0,
                "force_damping": 0.0},

@@ -184,7 +184,10 @@ def build(sc: Scenario) -> Built:
                            landing_time=servo_stop_time(sc.follower.gains.kp, sc.follower.gains.kv),
                            force_gain=sc.safety.force_gain, force_rate=sc.safety.force_rate,
                            force_damping=sc.safety.force_damping,
-                           lead_margin=sc.safety.lead_margin if sc.safety.lead_margin > 0 else np.inf)
+                           lead_margin=sc.safety.lead_margin if sc.safety.lead_margin > 0 else np.inf,
+                           probe_noise_k=sc.selection.probe_noise_k, probe_force_min=sc.selection.probe_force_min,
+                           probe_after=sc.selection.probe_after, probe_hz=sc.selection.probe_hz,
+                           probe_speed_max=sc.selection.probe_speed_max)
     normal = np.zeros(3)
     has_object = np.zeros(3, np.bool_)
     for j in range(env.axis.shape[0]):

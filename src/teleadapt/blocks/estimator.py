@@ -128,6 +128,7 @@ __all__ = [
     "estimator_predict_contact",
     "estimator_outputs",
     "estimator_theta",
+    "estimator_k_rel_std",
     "N_STATE",
     "N_OUT",
     "OUT_K",
@@ -562,6 +563,17 @@ def estimator_predict_contact(p, state, axis, x, xdot):
     row = state[axis]
     c = row[C0] if p.offset_walk > 0.0 else row[THETA + 2]
     return (x - row[X0]) / p.position_scale * row[THETA + 0] + xdot / p.velocity_scale * row[THETA + 1] + c
+
+
+@njit(cache=True)
+def estimator_k_rel_std(p, state, axis):
+    """The standard error of ``K^`` relative to ``K^`` (the gate's covariance criterion,
+    ``sigma_e sqrt(P_KK) / (l K^)``); ``inf`` while ``K^ <= 0``."""
+    row = state[axis]
+    k = row[THETA + 0]
+    if not k > 0.0:
+        return np.inf
+    return np.sqrt(row[RESID_MS] * row[P + 0]) / k
 
 
 @njit(cache=True)

@@ -62,6 +62,7 @@ from teleadapt.blocks.estimator import (
     X0 as EST_X0,
     WRLSParams,
     estimator_hold,
+    estimator_k_rel_std,
     estimator_outputs,
     estimator_predict,
     estimator_predict_contact,
@@ -95,6 +96,21 @@ _FORCE_LIMIT_ZERO = 1e-3
 #: 100 ms mean reached 1.006 of twice the peak push plus 1 N (variant 61), at 0.90 at most
 #: 0.98 (docs/robustness.md)
 _FORCE_LIMIT_SHARE = 0.90
+
+#: while learning, the withdrawal that ends a released contact counts from the surface the
+#: untrusted estimate puts F_onset / K^ outside the onset point once the relative standard
+#: error of K^ is under this (a trusted estimate always counts)
+_WITHDRAW_K_REL = 0.25
+
+#: the learning phase's probe: it starts once the relative standard error of K^ is under this
+#: (its amplitude is set from K^), its amplitude rises with this time constant (s), and its
+#: crest stays under this share of the force limit
+_PROBE_K_REL = 0.5
+_PROBE_RISE = 0.2
+_PROBE_LIMIT_SHARE = 0.8
+
+#: a follower withdrawing faster than this does not enter a contact, m/s
+_ENTRY_WITHDRAW_SPEED = 0.005
 
 #: the release's least back-off speed while the operator pulls away, m/s
 _RELEASE_SPEED_MIN = 0.01
@@ -153,8 +169,9 @@ class ReferenceState(NamedTuple):
     # (m), variance samples, surface known, force at the onset (N, slow average), follower at the
     # onset (m), slow force average (10 x noise_window samples, N), this tick's force limit (N),
     # the torque-level limit's integral (N), the follower's last position that did not read as a touch (m),
-    # 1.0 while the approach limit holds the reference back because the follower ran ahead of it]
-    rob: np.ndarray = np.zeros((3, 16))
+    # 1.0 while the approach limit holds the reference back because the follower ran ahead of it,
+    # the probe's time since it started (s), time learning with the gate shut (s), its amplitude (m)]
+    rob: np.ndarray = np.zeros((3, 19))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((4, 3))  # the sensor's tare (the loop passes the sensor's own)
 
@@ -164,7 +181,7 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
     z = np.zeros
     return ReferenceState(**{k: rows[k] for k in OUTPUTS}, est=est, est_out=est_out, adm=adm, bw=bw, mode=z(3),
                           surf=z(3), trusted=z((3, 2)), pen=z(3), blend_active=z(3), blend_anchor=z(3), blend_t0=z(3),
-                          blend_T=z(3), pva=z(3), rob=z((3, 16)), acc_f=z(3), tare=z((4, 3)))
+                          blend_T=z(3), pva=z(3), rob=z((3, 19)), acc_f=z(3), tare=z((4, 3)))
 
 
 @njit(cache=True, inline="always")
@@ -224,6 +241,51 @@ def reference_step(p, s, tick, t, dt, X_m, Xd_m, Xdd_m, F_hf, X_f, Xd_f, F_em):
                      s.blend_t0, s.blend_T, s.pva, s.X_r, s.Xd_r, s.Xdd_r, s.X_adm, s.sel, s.K_hat, s.B_hat,
                      s.xe_hat, s.gate, s.P_trace, s.K_used, s.B_used, tick, t, dt, X_m, Xd_m, Xdd_m, F_hf, X_f,
                      Xd_f, F_em, s.rob, s.acc_f, s.tare)
+
+
+@njit(cache=True, inline="always")
+def _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing, safety, dt):
+    """The learning phase's probe on axis ``a``: ``(dither amplitude m, force goal N)``.
+
+    While the operator pushes and the gate stays shut ``probe_after`` s with ``K^`` known to
+    within half (its relative standard error), a dither of force amplitude ``F_p =
+    max(probe_force_min, probe_noise_k sigma)`` (``sigma`` the raw reading's noise) excites the
+    estimator: its amplitude ``F_p / |K^ + i w B^|``, at most ``probe_speed_max / w``, followed
+    through a first-order lag (``_PROBE_RISE``, also when it ends). The goal's trough stays
+    ``F_p`` above the entry threshold and its crest under ``_PROBE_LIMIT_SHARE`` of the force
+    limit."""
+    amp = 0.0
+    fc = f_goal
+    if releasing or fh_n < sp.leave_force or f_goal <= 0.0:
+        rob[a, 17] = 0.0
+    else:
+        rob[a, 17] += dt
+        if rob[a, 17] >= sp.probe_after and est[a, EST_N_UPD] >= est_p.gate_min_updates \
+                and estimator_k_rel_std(est_p, est, a) < _PROBE_K_REL:
+            fp = sp.probe_noise_k * np.sqrt(rob[a, 1])
+            if fp < sp.probe_force_min:
+                fp = sp.probe_force_min
+            fc = f_goal if f_goal > thr + fp else thr + fp
+            if safety:
+                top = _PROBE_LIMIT_SHARE * rob[a, 12]
+                if fc + fp > top:
+                    fp = 0.5 * (top - thr)
+                    if fp < 0.0:
+                        fp = 0.0
+                    fc = thr + fp
+                    if fc < f_goal:
+                        fc = f_goal
+            w = 2.0 * np.pi * sp.probe_hz
+            k = est_out[a, OUT_K]
+            bw_ = est_out[a, OUT_B] * w
+            amp = fp / np.sqrt(k * k + bw_ * bw_)
+            if amp > sp.probe_speed_max / w:
+                amp = sp.probe_speed_max / w
+    rob[a, 18] += (amp - rob[a, 18]) * (dt / _PROBE_RISE)
+    if amp == 0.0 and rob[a, 18] < 1e-9:
+        rob[a, 18] = 0.0
+        rob[a, 16] = 0.0
+    return rob[a, 18], fc
 
 
 @njit(cache=True)
@@ -345,7 +407,11 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             new = state
             ev = EV_NONE
             if state == 0:
-                if f_dec > thr and (sp.press_entry or leader_lead >= -sp.exit_margin):
+                # (not while the follower withdraws from the object: a static object's force only
+                # falls then, and what rises is the drift the last contact's reading carries out;
+                # 0.3 N of it entered a contact 40 ms after a release and held it 0.5 s)
+                if f_dec > thr and (sp.press_entry or leader_lead >= -sp.exit_margin) \
+                        and n * Xd_f[a] > -_ENTRY_WITHDRAW_SPEED:
                     rob[a, 2] += 1.0
                 else:
                     rob[a, 2] = 0.0
@@ -371,10 +437,20 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # point: a follower withdrawn past that (and a fifth of exit_margin) touches
                 # nothing, however slowly it withdraws (a drifted reading of 0.4 N held the state
                 # 0.33 s after the pull-away while the follower crept back the 5 mm)
+                # (while learning, the estimate once its standard error is under _WITHDRAW_K_REL,
+                # taken at its lower bound K^ (1 - 2 rel): a drifted 0.3 N reading held a released
+                # light touch 0.39 s while the follower withdrew the 5 mm at the release's speed)
                 w_on = sp.exit_margin
+                k_w = 0.0
                 if state == ADMIT and trusted[a, 0] > 0.0:
+                    k_w = trusted[a, 0]
+                elif state == LEARN and est[a, EST_N_UPD] >= est_p.gate_min_updates:
+                    kr = estimator_k_rel_std(est_p, est, a)
+                    if kr < _WITHDRAW_K_REL:
+                        k_w = est_out[a, OUT_K] * (1.0 - 2.0 * kr)
+                if k_w > 0.0:
                     f_on = rob[a, 9] if rob[a, 9] > thr else thr
-                    w_k = f_on / trusted[a, 0] + 0.2 * sp.exit_margin
+                    w_k = f_on / k_w + 0.2 * sp.exit_margin
                     if w_k < w_on:
                         w_on = w_k
                 withdrawn = releasing and (depth < -sp.exit_margin or d_on < -w_on)
@@ -406,10 +482,12 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 elif state == LEARN and gate:
                     new = ADMIT
                     ev = EV_TRUST
-                elif state == ADMIT and not gate:
+                elif state == ADMIT and not gate and not releasing:
                     # the estimate no longer fits (its gate closed): learn again, not an
                     # admittance on what is left of it (K^ at gate_k_min held the reference
-                    # 5 mm off the object through a 2 N push)
+                    # 5 mm off the object through a 2 N push); not while the operator lets go:
+                    # the release runs on the last trusted estimate to its exit (learning anew,
+                    # a follower already off a 64 N/m object held the state 0.5 s)
                     new = LEARN
                     ev = EV_DISTRUST
         else:
@@ -520,6 +598,10 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 f_goal = fh_n if fh_n > sp.enter_force else sp.enter_force
                 if releasing:
                     f_goal = 0.0  # the operator pulls away: no light touch kept
+                d_amp = 0.0
+                if robust and sp.probe_noise_k > 0.0:
+                    d_amp, f_goal = _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing,
+                                                safety, dt)
                 rate = sp.learn_rate * (f_goal - n * F_em[a])
                 pen[a] += rate * dt
                 pva[0] = pen[a]
@@ -530,6 +612,18 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 X_r[a] = surf[a] + n * pva[0]
                 Xd_r[a] = n * pva[1]
                 Xdd_r[a] = 0.0
+                if d_amp > 0.0:
+                    # the probe's dither on top (its phase runs from the probe's start)
+                    w = 2.0 * np.pi * sp.probe_hz
+                    ph = w * rob[a, 16]
+                    X_r[a] += n * d_amp * np.sin(ph)
+                    Xd_r[a] += n * d_amp * w * np.cos(ph)
+                    Xdd_r[a] -= n * d_amp * w * w * np.sin(ph)
+                    rob[a, 16] += dt
+            else:
+                rob[a, 16] = 0.0
+                rob[a, 17] = 0.0
+                rob[a, 18] = 0.0
         if robust or safety:
             # back-offs after the limiter: release (operator pulls away) and force safety
             kg = est_out[a, OUT_K]

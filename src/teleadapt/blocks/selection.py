@@ -156,6 +156,12 @@ class SelectionParams(NamedTuple):
     force_rate: float = 0.0  # 1/s, its integral's rate on the excess
     force_damping: float = 0.0  # N s/m, its damper on the speed into the object while over the limit
     lead_margin: float = float("inf")  # m, a follower this far ahead of its reference: the approach limit acts anywhere
+    # the learning phase's probe (robust rule, docs/robustness.md): a penetration dither while the gate stays shut
+    probe_noise_k: float = 0.0  # force amplitude in standard deviations of the raw reading's noise (0: off)
+    probe_force_min: float = 0.1  # N, least force amplitude
+    probe_after: float = 0.5  # s learning with the gate shut before the probe starts
+    probe_hz: float = 4.0  # Hz
+    probe_speed_max: float = 0.03  # m/s, largest dither speed
 
 
 def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
@@ -169,7 +175,9 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
                      landing_force: float = 0.0, landing_decel: float = 0.5,
                      landing_time: float = 0.0, force_gain: float = 0.0,
                      force_rate: float = 0.0, force_damping: float = 0.0,
-                     lead_margin: float = float("inf")) -> SelectionParams:
+                     lead_margin: float = float("inf"), probe_noise_k: float = 0.0,
+                     probe_force_min: float = 0.1, probe_after: float = 0.5, probe_hz: float = 4.0,
+                     probe_speed_max: float = 0.03) -> SelectionParams:
     """Hysteresis thresholds of the selection matrix (N) and the learning-phase rate."""
     if not enter_force > 0:
         raise ValueError(f"selection.enter_force: must be > 0 N, got {enter_force}")
@@ -203,6 +211,11 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
                          f"{force_gain}, {force_rate}, {force_damping}")
     if not lead_margin > 0:
         raise ValueError(f"safety.lead_margin: must be > 0 m, got {lead_margin}")
+    if not (probe_noise_k >= 0 and probe_force_min >= 0 and probe_after >= 0):
+        raise ValueError(f"selection.probe_noise_k, probe_force_min, probe_after: must be >= 0, got {probe_noise_k}, "
+                         f"{probe_force_min}, {probe_after}")
+    if not (probe_hz > 0 and probe_speed_max > 0):
+        raise ValueError(f"selection.probe_hz, probe_speed_max: must be > 0, got {probe_hz}, {probe_speed_max}")
     robust = bool(debounce > 1 or noise_k > 0 or press_entry or release_pull)
     return SelectionParams(float(enter_force), float(leave_force), float(learn_rate), float(exit_margin),
                            float(transfer_speed), robust, float(debounce), float(noise_k), float(noise_window),
@@ -210,7 +223,8 @@ def selection_params(*, enter_force: float = 0.3, leave_force: float = 0.1,
                            float(safety_k_floor), float(safety_speed), float(jerk_max), float(push_factor),
                            float(push_offset), float(approach_speed_max), float(approach_zone), float(landing_force),
                            float(landing_decel), float(landing_time), float(force_gain), float(force_rate),
-                           float(force_damping), float(lead_margin))
+                           float(force_damping), float(lead_margin), float(probe_noise_k), float(probe_force_min),
+                           float(probe_after), float(probe_hz), float(probe_speed_max))
 
 
 @njit(cache=True)
