@@ -101,7 +101,18 @@ back-offs against the onset point, the estimator reset there; an admittance on w
 the estimate (``K^`` at 10 N/m) held the follower 5 mm off the object through a 2 N push. While
 the operator lets go of a trusted contact (under ``leave_force``, the mapped leader outside the
 surface or ``exit_margin`` behind the follower) the estimate is not updated: what the follower
-reads on its way out is the release plus whatever the sensor drifted meanwhile.
+reads on its way out is the release plus whatever the sensor drifted meanwhile, and a gate that
+closes then does not send it back to learning. A released learning contact's withdrawal counts
+from the surface the untrusted estimate puts (``F_onset / K^``, ``K^`` at its lower bound), once
+its relative standard error is under 0.25. No contact begins while the follower withdraws faster
+than 5 mm/s (a static object's force only falls then). The release's back-off unwinds no faster
+than a landing on the estimate where the follower followed it.
+
+The probe (``probe_noise_k > 0``): while learning, the operator pushing and the gate shut for
+``probe_after`` s, a sinusoidal penetration dither of ``max(probe_force_min, probe_noise_k
+sigma)`` in force, at ``probe_hz``, at most ``probe_speed_max``, excites the estimator
+(``reference._probe_goal``; a constant light touch does not move the penetration, and with the
+offset a random walk nothing else tells ``K``).
 
 ``jerk_max`` (finite): the mapped leader acceleration the free reference feeds forward is
 rate limited (an Omni hitting a joint stop is an acceleration step).
