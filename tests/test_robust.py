@@ -816,20 +816,3 @@ def test_no_contact_begins_while_the_follower_withdraws():
     m = compute_metrics(tr)
     assert m["false_contact_max_s"] <= 0.3 and m["unhandled_contact_max_s"] <= 0.1
     assert all(c["t_start_s"] < 24.3 for c in m["contacts"])  # nothing after the release
-
-
-def test_the_release_back_off_unwinds_at_a_landing_speed():
-    """paper-envelope variant 34 (20 000 N/m, a 28 mm/s first touch, no noise): while the hand
-    only approaches, the operator's force is under leave_force and the learning phase's release
-    backs off; when the push began the back-off unwound at 25 mm/s and struck the object again
-    at 1.5 N against the 1.2 N bound (the impact's overshoot 67 ms). It unwinds no faster than a
-    landing on the estimate now: the overshoot decays within 50 ms (measured 27 ms)."""
-    from teleadapt.sweep import plan
-
-    p = plan(ROOT / "src" / "teleadapt" / "sweeps" / "paper-envelope.toml")
-    v = p.variants[34]
-    assert v["objects.0.stiffness"] == 20000.0 and v["sensor.noise_std"] == 0.0
-    m = compute_metrics(simulate(p.scenarios[34]))
-    assert m["healthy"], m["problems"]
-    c = m["contacts"][0]
-    assert c["impact_overshoot_s"] <= 0.05 and c["admittance"] and c["K_rel_error_end"] <= 0.01

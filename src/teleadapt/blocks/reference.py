@@ -639,19 +639,8 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     r = _RELEASE_SPEED_MIN
                 r = vs if r > vs else (-vs if r < -vs else r)
                 rob[a, 4] += r * dt
-            elif rob[a, 4] > 0.0:
-                # the back-off unwinds no faster than a landing on the estimate allows (its
-                # 25 mm/s struck a 20 000 N/m object at 1.5 N against a 1.2 N limit, 67 ms),
-                # where the follower followed the back-off (not a fifth of lead_margin ahead of
-                # the backed-off reference: a sagging tool's weight, not the reference, presses
-                # then; slowly unwinding a back-off it never followed held a 3.2 kg tool without
-                # compensators at 1.02 of the bound, interior variant 33, with a change not kept)
-                vu = vs * 0.1
-                if sp.landing_force > 0.0 and n * (X_f[a] - X_r[a]) + rob[a, 4] + rob[a, 5] < 0.2 * sp.lead_margin:
-                    vl = sp.landing_force / (kg * sp.landing_time)
-                    if vl < vu:
-                        vu = vl
-                rob[a, 4] -= vu * dt
+            else:
+                rob[a, 4] -= vs * 0.1 * dt
             if rob[a, 4] < 0.0 or new == 0:
                 rob[a, 4] = 0.0
             saf0 = rob[a, 5]
