@@ -105,8 +105,7 @@ reads on its way out is the release plus whatever the sensor drifted meanwhile, 
 closes then does not send it back to learning. A released learning contact's withdrawal counts
 from the surface the untrusted estimate puts (``F_onset / K^``, ``K^`` at its lower bound), once
 its relative standard error is under 0.25. No contact begins while the follower withdraws faster
-than 5 mm/s (a static object's force only falls then). The release's back-off unwinds no faster
-than a landing on the estimate where the follower followed it.
+than 5 mm/s (a static object's force only falls then).
 
 The probe (``probe_noise_k > 0``): while learning, the operator pushing and the gate shut for
 ``probe_after`` s, a sinusoidal penetration dither of ``max(probe_force_min, probe_noise_k
