@@ -816,3 +816,33 @@ def test_no_contact_begins_while_the_follower_withdraws():
     m = compute_metrics(tr)
     assert m["false_contact_max_s"] <= 0.3 and m["unhandled_contact_max_s"] <= 0.1
     assert all(c["t_start_s"] < 24.3 for c in m["contacts"])  # nothing after the release
+
+
+def test_a_retouch_starts_from_the_last_trusted_estimate():
+    """envelope-interior variants 13 and 55 (follower compensator on). 13: 0.076 N of noise,
+    -0.55 N of bias, 2266 N/m; its second contact only rests on the object while the tare is
+    0.13 N off, and learnt afresh the gate opened on the hover's samples at 772 N/m (K^ ended
+    83 % off). 55: 0.19 N of noise on 54 N/m; its third contact, 0.68 s long, ended before a
+    fresh estimate's gate opened. Started from the last trusted estimate (``retouch_prior``)
+    every pushed contact engages the admittance with K^ within 10 %; a re-touch the operator does
+    not push stays in the learning phase."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
+    for idx, slow_contact in ((13, 1), (55, 2)):
+        runs = {}
+        for on in (True, False):
+            tr = simulate(p.scenarios[idx].override({"estimator": {"retouch_prior": on}}))
+            runs[on] = compute_metrics(tr)
+        m, m_off = runs[True], runs[False]
+        assert m["healthy"], (idx, m["problems"])
+        assert not m_off["healthy"]  # the failure the prior mends
+        for c in m["contacts"]:
+            if c["pushed_s"] > 0.1:
+                assert c["admittance"] and c["K_rel_error_end"] <= 0.10, (idx, c)
+            else:
+                assert not c["admittance"], (idx, c)
+        c = m["contacts"][slow_contact]
+        if idx == 55:
+            # measured: admittance 0.051 s after the onset (off: never, in 0.68 s)
+            assert c["admittance_after_s"] < 0.2 and not m_off["contacts"][slow_contact]["admittance"]

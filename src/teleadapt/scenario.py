@@ -283,6 +283,7 @@ class Estimator(_M):
     force_threshold: float = Field(0.0, ge=0.0, le=100.0, description="freeze below this |force|, N (paper rule: 0.2; the robust rule chooses samples by position instead, update_inside)")
     offset_memory: float = Field(0.3, ge=0.0, le=1e4, description="the offset of the force model as a random walk with about this memory, s: a drifting force reading moves the offset, not K^ (0: off, the paper rule)")
     update_inside: bool = Field(True, description="update only while the axis is in contact, the follower at or inside the surface (its last position before the force read as a touch, or the estimated surface once 10 updates ran) and the estimate predicting a push there; off, the paper rule: every sample with |force| >= force_threshold")
+    retouch_prior: bool = Field(False, description="a contact that begins within selection.exit_margin of the surface the last trusted estimate put on its axis starts from that estimate (K^, B^ and their covariance, at least gate_max_k_std uncertain; the offset learnt afresh), and its gate opens once the new samples agree with it; a distrusted estimate is dropped. Off by default (and under the paper rule): every contact learns from theta(0); on, five properties of tests/test_robust.py regress, docs/robustness.md")
     p_max: float = Field(1.0, gt=0.0, description="covariance trace bound (paper rule: 10)")
     gate_min_updates: int = Field(50, ge=1, description="updates since the contact onset before the gate may open")
     gate_min_range: float = Field(3.0e-4, ge=0.0, le=1.0, description="penetration range needed before the gate opens, m")
@@ -444,7 +445,7 @@ class Guard(_M):
 #: issue 12 made the robust rule the default (docs/deviations.md, "Contact rule")
 PAPER_CONTACT_RULE: dict[str, dict] = {
     "sensor": {"tare": "none", "tare_still_speed": 1.0e-3},
-    "estimator": {"forgetting": 0.90, "p0": 1.0e4, "force_threshold": 0.2, "offset_memory": 0.0, "update_inside": False, "p_max": 10.0, "gate_max_residual": 0.02, "gate_close_residual": 0.1, "gate_relaxed_k_std": 0.0,
+    "estimator": {"forgetting": 0.90, "p0": 1.0e4, "force_threshold": 0.2, "offset_memory": 0.0, "update_inside": False, "retouch_prior": False, "p_max": 10.0, "gate_max_residual": 0.02, "gate_close_residual": 0.1, "gate_relaxed_k_std": 0.0,
                   "gate_min_force_range": 0.0, "residual_force_floor": 1.0},
     "selection": {"debounce": 1, "noise_k": 0.0, "noise_window": 1.0, "press_entry": False, "release_pull": False,
                   "probe_noise_k": 0.0},

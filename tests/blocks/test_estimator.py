@@ -14,6 +14,7 @@ from teleadapt.blocks.estimator import (
     OUT_XE,
     estimator_outputs,
     estimator_reset,
+    estimator_reset_prior,
     estimator_state,
     estimator_step,
     estimator_theta,
@@ -613,3 +614,99 @@ def test_kernels_do_not_allocate():
     # argument unboxing costs a fixed number of allocations; the kernels add none
     assert allocations(lambda: _drive_all(*args, 10_000)) == allocations(
         lambda: _drive_all(*args, 1))
+
+
+# ---------------------------------------------------------------------------------------
+# (5) a re-touch from the last trusted estimate (estimator_reset_prior)
+# ---------------------------------------------------------------------------------------
+
+# the robust rule's estimator (scenario defaults; sim.build's conversions at dt = 1 ms)
+ROBUST = dict(forgetting=1.0, p0=1e8, force_threshold=0.0, p_max=1.0, gate_max_residual=0.12,
+              gate_close_residual=0.4, residual_force_floor=3.0, gate_min_force_range=0.3,
+              gate_relaxed_k_std=0.05, gate_relax_updates=500, offset_walk=(DT / 0.3) ** 2,
+              auto_reset_after=np.inf)
+
+
+def _learnt(K, noise, seed=1):
+    """A 2 N push with a 3 s hold on ``(K, 10 N s/m, 0.6 m)`` under ``noise``: the estimator's
+    state and its last outputs (the contact samples only, reset at the onset)."""
+    p = wrls(**ROBUST)
+    t, d, v = push(2.0 / K, t_hold=3.0)
+    x, xd, f = contact(K, 10.0, 0.6, 1.0, d, v)
+    m = d > 0
+    st = estimator_state(p, x0=x[m][0])
+    f_m = f[m] + noise * np.random.default_rng(seed).standard_normal(m.sum())
+    res = estimate(p, x[m], xd[m], f_m, st=st)
+    return p, st, res[-1]
+
+
+def _retouch(p, st, last, x, xd, f, prior=True):
+    st2 = estimator_state(p, x0=x[0])
+    if prior:
+        estimator_reset_prior(p, st2, 0, x[0], last[OUT_K], last[7], last[OUT_XE], st[0, E.P], st[0, E.P + 1],
+                              st[0, E.P + 4], st[0, E.RESID_MS])
+    return estimate(p, x, xd, f, st=st2)
+
+
+def test_a_prior_starts_from_the_estimate_no_stronger_than_the_gate():
+    p, st, last = _learnt(2000.0, 0.05)
+    k, b, xe = last[OUT_K], last[7], last[OUT_XE]
+    rel_before = np.sqrt(st[0, E.RESID_MS] * st[0, E.P]) / (k * p.position_scale)
+    assert rel_before < p.gate_max_k_std  # measured 0.2 %: 3 s of hold teach K well
+    st2 = estimator_state(p, x0=0.6003)
+    estimator_reset_prior(p, st2, 0, 0.6003, k, b, xe, st[0, E.P], st[0, E.P + 1], st[0, E.P + 4],
+                          st[0, E.RESID_MS])
+    out = np.zeros(N_OUT)
+    estimator_outputs(p, st2, 0, out)
+    th = np.zeros(3)
+    estimator_theta(p, st2, 0, th)
+    assert out[OUT_K] == pytest.approx(k) and th[1] == pytest.approx(b)
+    assert out[OUT_XE] == pytest.approx(xe, abs=1e-12) and out[OUT_GATE] == 0.0
+    # the prior is raised to the strict gate's standard error, its K-B correlation kept
+    rel = np.sqrt(st2[0, E.RESID_MS] * st2[0, E.P]) / (k * p.position_scale)
+    assert rel == pytest.approx(p.gate_max_k_std)
+    corr = lambda s: s[0, E.P + 1] / np.sqrt(s[0, E.P] * s[0, E.P + 4])
+    assert corr(st2) == pytest.approx(corr(st))
+    assert st2[0, E.P + 8] == p.p0 and st2[0, E.P + 2] == 0.0  # the offset learnt afresh
+    assert st2[0, E.PRIOR_BAND] == pytest.approx(3 * p.gate_max_k_std * k)
+
+
+def test_a_light_retouch_is_trusted_on_the_prior_and_not_without_it():
+    """A re-touch that only rests on the object (0.1 N, constant, over 0.13 N of residual bias
+    and 0.076 N of noise) tells nothing of K: learnt afresh the gate stays shut (K^ unknown);
+    from the last contact's estimate it opens after gate_min_updates and K^ stays right."""
+    K = 2266.0
+    p, st, last = _learnt(K, 0.076)
+    n = 3000
+    d = np.full(n, 0.1 / K)
+    x, xd, f = contact(K, 10.0, 0.6, 1.0, d, np.zeros(n))
+    f = f + 0.13 + 0.076 * np.random.default_rng(7).standard_normal(n)
+    fresh = _retouch(p, st, last, x, xd, f, prior=False)
+    assert not (fresh[:, OUT_GATE] > 0.5).any()
+    res = _retouch(p, st, last, x, xd, f)
+    g = res[:, OUT_GATE] > 0.5
+    n_min = int(p.gate_min_updates)
+    assert g[n_min:].all() and not g[: n_min - 1].any()
+    assert np.max(np.abs(res[g, OUT_K] / K - 1)) < 0.02  # measured 0.5 %
+    assert np.max(np.abs(res[g, OUT_XE] - 0.6)) < 2e-4  # the bias read as 0.06 mm of surface
+
+
+@pytest.mark.parametrize("K1, K2", [(500.0, 2000.0), (2000.0, 500.0), (54.0, 200.0)])
+def test_a_push_on_a_different_object_refutes_the_prior(K1, K2):
+    """The object is not the one the prior learnt (which a scenario cannot do: its objects do
+    not change): as the push rises K^ leaves the prior's band and the estimator learns afresh.
+    The wrong prior is trusted only until then, and no wrong estimate after it."""
+    p, st, last = _learnt(K1, 0.05)
+    t, d, v = push(2.0 / K2, t_hold=1.0)
+    x, xd, f = contact(K2, 10.0, 0.6002, 1.0, d, v)
+    m = d > 0
+    x, xd, f = x[m], xd[m], f[m] + 0.05 * np.random.default_rng(7).standard_normal(m.sum())
+    res = _retouch(p, st, last, x, xd, f)
+    g = res[:, OUT_GATE] > 0.5
+    wrong = g & (np.abs(res[:, OUT_K] / K2 - 1) > 0.1)
+    # trusted on the old estimate for 95, 51 and 313 samples (the soft prior is the strongest:
+    # its contact's 37 mm of penetration taught it most), all in one run from the onset
+    assert np.count_nonzero(wrong) * DT < 0.4
+    w = np.nonzero(wrong)[0]
+    assert w.size == 0 or w[-1] - w[0] + 1 == w.size  # one run: none after the refutation
+    assert abs(res[-1, OUT_K] / K2 - 1) < 0.05 and g[-1]  # measured 0.3 %, 0.3 %, 2.1 %

@@ -96,6 +96,15 @@ admittance model only when, since the last reset, *all* of
   a precise estimate where the noise allows one, a coarser one rather than none (0.3 N of
   noise on 500 N/m never reaches 1 %, issue 12).
 
+After :func:`estimator_reset_prior` (a contact that starts from an earlier contact's estimate)
+the excitation criterion is taken as met (the earlier contact met it) and the standard-error
+limit is the larger of ``gate_max_k_std`` and ``gate_relaxed_k_std`` from the start: the gate
+opens once ``gate_min_updates`` updates agree with the estimate (the residual criterion,
+which starts pessimistic as after any reset). A ``K^`` that moves more than ``PRIOR_BAND``
+from the prior refutes it: a different object, learnt afresh from that sample on
+(:func:`estimator_reset`, same origin; an open gate closes). The band is three of the prior's
+standard errors until the gate opens, then at least ``PRIOR_OPEN_BAND`` (10 %) of the prior.
+
 Once open, the gate is latched until the next reset, except that it closes again when the
 averaged normalised residual exceeds ``gate_close_residual`` or ``K^`` falls below
 ``gate_k_min`` (hysteresis, so that it does not chatter).
@@ -104,8 +113,9 @@ State layout (``estimator_state``): shape ``(3, N_STATE)`` float64, one row per 
 columns are the module constants ``THETA`` (3 columns, normalised ``[K l, B v, c]``),
 ``P`` (9 columns, row-major 3x3, normalised), ``X0`` (m), ``N_UPD``, ``X_LO``, ``X_HI`` (m),
 ``RESID`` (N), ``RESID_AVG``, ``GATE``, ``FROZEN``, ``FROZEN_RUN``, ``RESID_MS`` (N^2), ``F_LO``,
-``F_HI`` (N), ``C0`` (N) and ``PC`` (4 columns: ``c0``'s covariance with ``theta`` and its variance,
-normalised; used only while ``offset_walk > 0``).
+``F_HI`` (N), ``C0`` (N), ``PC`` (4 columns: ``c0``'s covariance with ``theta`` and its variance,
+normalised; used only while ``offset_walk > 0``), ``PRIOR_K`` and ``PRIOR_BAND`` (N/m, set by
+:func:`estimator_reset_prior`, ``PRIOR_BAND = 0`` otherwise).
 """
 
 from __future__ import annotations
@@ -122,6 +132,7 @@ __all__ = [
     "wrls",
     "estimator_state",
     "estimator_reset",
+    "estimator_reset_prior",
     "estimator_step",
     "estimator_hold",
     "estimator_predict",
@@ -155,7 +166,13 @@ F_LO = 22  # smallest force seen by an update since reset, N
 F_HI = 23  # largest force seen by an update since reset, N
 C0 = 24  # the offset at the reset, smoothed by every later update (guard d's fixed point), N
 PC = 25  # 4 columns: covariance of C0 with [K l, B v, c] and its variance, normalised
-N_STATE = 29
+PRIOR_K = 29  # the earlier contact's K^ a reset started from (estimator_reset_prior), N/m
+PRIOR_BAND = 30  # how far K^ may move from it before the prior counts as refuted, N/m (0: no prior)
+N_STATE = 31
+
+#: once the gate has opened on a prior, K^ may move this share of it before the prior counts
+#: as refuted (issue 12's tolerance on K^)
+PRIOR_OPEN_BAND = 0.1
 
 # --- output columns of estimator_outputs ---------------------------------------------------
 OUT_K = 0  # K^ clipped >= 0, N/m
@@ -211,6 +228,9 @@ class WRLSParams(NamedTuple):
         Random-walk variance added to ``P_cc`` per update, normalised (guard d).
     update_inside : float
         1.0: the reference block updates only in contact, inside the surface (guard e).
+    retouch_prior : float
+        1.0: the reference block starts a contact near the last trusted surface from that
+        estimate (:func:`estimator_reset_prior`).
     """
 
     forgetting: float
@@ -235,6 +255,7 @@ class WRLSParams(NamedTuple):
     gate_relax_updates: float = 0.0  # updates since the reset after which gate_relaxed_k_std applies
     offset_walk: float = 0.0  # q added to P_cc at every update: the offset c as a random walk (0: off)
     update_inside: float = 0.0  # 1.0: the caller updates only in contact, inside the surface (reference.py)
+    retouch_prior: float = 0.0  # 1.0: the caller starts a re-touch from the last trusted estimate (reference.py)
 
 
 def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
@@ -246,7 +267,8 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
          residual_window: float = 20.0, residual_force_floor: float = 1.0,
          auto_reset_after: float = 100.0, gate_min_force_range: float = 0.0,
          gate_relaxed_k_std: float = 0.0, gate_relax_updates: float = 0.0,
-         offset_walk: float = 0.0, update_inside: bool = False) -> WRLSParams:
+         offset_walk: float = 0.0, update_inside: bool = False,
+         retouch_prior: bool = False) -> WRLSParams:
     """Parameters of the WRLS estimator of eq. 42-48 with its guards and gate.
 
     Defaults: the paper's ``P(0) = 10000 I``, ``theta(0) = 0``, ``lambda = 0.90`` (sec. 5);
@@ -349,7 +371,8 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
                       gate_relaxed_k_std=checked_float("gate_relaxed_k_std", gate_relaxed_k_std, 0.0, 1e3),
                       gate_relax_updates=checked_float("gate_relax_updates", gate_relax_updates, 0.0, 1e12),
                       offset_walk=checked_float("offset_walk", offset_walk, 0.0, 1e6),
-                      update_inside=1.0 if update_inside else 0.0)
+                      update_inside=1.0 if update_inside else 0.0,
+                      retouch_prior=1.0 if retouch_prior else 0.0)
 
 
 def estimator_state(p: WRLSParams, x0=None) -> np.ndarray:
@@ -417,6 +440,60 @@ def estimator_reset(p, state, axis, x0):
     row[PC + 1] = 0.0
     row[PC + 2] = p.p0
     row[PC + 3] = p.p0
+    row[PRIOR_K] = 0.0
+    row[PRIOR_BAND] = 0.0
+
+
+@njit(cache=True)
+def estimator_reset_prior(p, state, axis, x0, k, b, xe, pkk, pkb, pbb, resid_ms):
+    """Contact onset from an earlier contact's estimate: :func:`estimator_reset`, then
+    ``theta = [k l, b v, k (x0 - xe)]`` with the ``[K, B]`` block of ``P`` from that contact
+    (``pkk, pkb, pbb``, normalised) and its averaged squared residual; the offset stays
+    uninformed (``P_cc = p0``: the sensor's offset and the surface's position are learnt
+    afresh). Raised where needed so that ``K^``'s relative standard error is at least
+    ``gate_max_k_std``: a prior no stronger than what the gate asks, which new excitation
+    outweighs within tens of samples. Sets ``PRIOR_K`` and ``PRIOR_BAND`` (the gate's criteria
+    and the prior's refutation, module docstring).
+
+    Parameters
+    ----------
+    p : WRLSParams
+    state : (3, N_STATE) float64 ndarray
+        Updated in place.
+    axis : int
+        0, 1 or 2.
+    x0 : float
+        Position at contact onset, m.
+    k, b, xe : float
+        The earlier estimate: stiffness N/m, damping N s/m, rest position m.
+    pkk, pkb, pbb : float
+        Its covariance block of ``[K l, B v]``, normalised coordinates.
+    resid_ms : float
+        Its averaged squared residual, N^2.
+    """
+    estimator_reset(p, state, axis, x0)
+    row = state[axis]
+    l = p.position_scale
+    row[THETA + 0] = k * l
+    row[THETA + 1] = b * p.velocity_scale
+    c = k * (x0 - xe)
+    row[THETA + 2] = c
+    row[C0] = c
+    scale = 1.0
+    if resid_ms > 0.0 and pkk > 0.0:
+        floor = (p.gate_max_k_std * k * l) ** 2 / resid_ms  # P_KK at the strict gate's limit
+        if pkk < floor:
+            scale = floor / pkk
+    row[P + 0] = pkk * scale
+    row[P + 1] = pkb * scale
+    row[P + 3] = pkb * scale
+    row[P + 4] = pbb * scale
+    row[RESID_MS] = resid_ms
+    rel = np.sqrt(resid_ms * row[P + 0]) / (k * l) if k > 0.0 else 0.0
+    if rel < p.gate_max_k_std:
+        rel = p.gate_max_k_std
+    row[PRIOR_K] = k
+    row[PRIOR_BAND] = 3.0 * rel * k if k > 0.0 else 0.0
 
 
 @njit(cache=True)
@@ -528,21 +605,31 @@ def estimator_step(p, state, axis, x, xdot, f):
     row[RESID_AVG] += (r - row[RESID_AVG]) / p.residual_window
     row[RESID_MS] += (e * e - row[RESID_MS]) / p.residual_window
     k_hat = row[THETA + 0] / p.position_scale
+    prior = row[PRIOR_BAND] > 0.0
+    if prior and abs(k_hat - row[PRIOR_K]) > row[PRIOR_BAND]:
+        # the samples refute the earlier contact's estimate: learn this object afresh (an
+        # open gate closes: the caller goes back to learning)
+        estimator_reset(p, state, axis, row[X0])
+        return row[GATE]
     # standard error of K^ (N/m): sigma_e sqrt(P_KK) / l
     k_std = np.sqrt(row[RESID_MS] * row[P + 0]) / p.position_scale
     if row[GATE] > 0.5:
         if row[RESID_AVG] > p.gate_close_residual or k_hat < p.gate_k_min:
             row[GATE] = 0.0
     elif (row[N_UPD] >= p.gate_min_updates
-          and (row[X_HI] - row[X_LO] >= p.gate_min_range
+          and (prior
+               or row[X_HI] - row[X_LO] >= p.gate_min_range
                or (p.gate_min_force_range > 0.0
                    and row[F_HI] - row[F_LO] >= p.gate_min_force_range + 6.0 * np.sqrt(row[RESID_MS])))
           and row[RESID_AVG] <= p.gate_max_residual
           and k_hat >= p.gate_k_min
           and k_std <= (p.gate_relaxed_k_std if (p.gate_relaxed_k_std > p.gate_max_k_std
-                                                 and row[N_UPD] >= p.gate_relax_updates)
+                                                 and (row[N_UPD] >= p.gate_relax_updates or prior))
                         else p.gate_max_k_std) * k_hat):
         row[GATE] = 1.0
+        if prior and row[PRIOR_BAND] < PRIOR_OPEN_BAND * row[PRIOR_K]:
+            # trusted: from here K^ may move as far as the envelope's tolerance from the prior
+            row[PRIOR_BAND] = PRIOR_OPEN_BAND * row[PRIOR_K]
     return row[GATE]
 
 

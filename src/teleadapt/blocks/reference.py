@@ -59,6 +59,9 @@ from teleadapt.blocks.estimator import (
     OUT_TRACE,
     OUT_XE,
     N_UPD as EST_N_UPD,
+    P as EST_P,
+    PRIOR_BAND as EST_PRIOR_BAND,
+    RESID_MS as EST_RESID_MS,
     X0 as EST_X0,
     WRLSParams,
     estimator_hold,
@@ -67,6 +70,7 @@ from teleadapt.blocks.estimator import (
     estimator_predict,
     estimator_predict_contact,
     estimator_reset,
+    estimator_reset_prior,
     estimator_step,
 )
 from teleadapt.blocks.filters import ButterworthParams, LimiterParams, butterworth_reset, butterworth_step, limiter_step
@@ -120,6 +124,9 @@ _RELEASE_SPEED_MIN = 0.01
 #: 0.05 N of noise, 0.25 let a hover on a residual bias take K^ 52 % off, docs/robustness.md)
 _UPDATE_PUSH_SHARE = 0.35
 
+#: columns of the reference block's robust-rule state ``rob`` (ReferenceState)
+N_ROB = 27
+
 #: output ports, in the order of the signal bus
 OUTPUTS = ("X_r", "Xd_r", "Xdd_r", "X_adm", "sel", "K_hat", "B_hat", "xe_hat", "gate", "P_trace", "K_used", "B_used")
 
@@ -170,8 +177,10 @@ class ReferenceState(NamedTuple):
     # onset (m), slow force average (10 x noise_window samples, N), this tick's force limit (N),
     # the torque-level limit's integral (N), the follower's last position that did not read as a touch (m),
     # 1.0 while the approach limit holds the reference back because the follower ran ahead of it,
-    # the probe's time since it started (s), time learning with the gate shut (s), its amplitude (m)]
-    rob: np.ndarray = np.zeros((3, 19))
+    # the probe's time since it started (s), time learning with the gate shut (s), its amplitude (m),
+    # the re-touch prior (estimator.retouch_prior): 1.0 when held, K^ (N/m), B^ (N s/m), x^_e (m),
+    # the estimator's P_KK, P_KB, P_BB (normalised) and averaged squared residual (N^2) when last trusted]
+    rob: np.ndarray = np.zeros((3, N_ROB))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((4, 3))  # the sensor's tare (the loop passes the sensor's own)
 
@@ -181,7 +190,7 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
     z = np.zeros
     return ReferenceState(**{k: rows[k] for k in OUTPUTS}, est=est, est_out=est_out, adm=adm, bw=bw, mode=z(3),
                           surf=z(3), trusted=z((3, 2)), pen=z(3), blend_active=z(3), blend_anchor=z(3), blend_t0=z(3),
-                          blend_T=z(3), pva=z(3), rob=z((3, 19)), acc_f=z(3), tare=z((4, 3)))
+                          blend_T=z(3), pva=z(3), rob=z((3, N_ROB)), acc_f=z(3), tare=z((4, 3)))
 
 
 @njit(cache=True, inline="always")
@@ -479,7 +488,11 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                         tare[0, a] += n * f_dec
                         rob[a, 0] = 0.0
                         rob[a, 11] = 0.0
-                elif state == LEARN and gate:
+                elif state == LEARN and gate and (est[a, EST_PRIOR_BAND] <= 0.0 or fh_n >= sp.leave_force):
+                    # (a gate opened on the last contact's estimate hands it on once the operator
+                    # pushes: a re-touch that is not pushed on stays in the learning phase, whose
+                    # release lets go of it; in admittance an uncompensated 6 kg tool's sag held
+                    # 1.1 N on 933 N/m for 0.14 s while the operator pushed 0.02 N)
                     new = ADMIT
                     ev = EV_TRUST
                 elif state == ADMIT and not gate and not releasing:
@@ -493,7 +506,17 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
         else:
             new, ev = selection_update(sp, state, fm, fh_n, leader_pen, leader_lead, gate)
         if ev == EV_ENTER:
-            estimator_reset(est_p, est, a, X_f[a])
+            if robust and est_p.retouch_prior > 0.5 and rob[a, 19] > 0.5 and abs(X_f[a] - rob[a, 22]) <= sp.exit_margin:
+                # a re-touch where the last trusted estimate put the surface: the same object,
+                # as far as the loop can tell; start from that estimate (the offset learnt
+                # afresh) and let the new samples confirm or correct it, instead of learning
+                # from nothing (a 0.5 s re-touch under 0.19 N of noise on 54 N/m ended before
+                # the gate opened; a light re-touch that hovered on 0.13 N of residual bias took
+                # K^ from 2244 to 772 N/m against 2266, docs/robustness.md)
+                estimator_reset_prior(est_p, est, a, X_f[a], rob[a, 20], rob[a, 21], rob[a, 22], rob[a, 23],
+                                      rob[a, 24], rob[a, 25], rob[a, 26])
+            else:
+                estimator_reset(est_p, est, a, X_f[a])
             estimator_outputs(est_p, est, a, est_out[a])
             surf[a] = X_f[a]  # contact point until an estimate is trusted
             pen[a] = 0.0
@@ -511,6 +534,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             xr0 = X_r[a] + n * (rob[a, 4] + rob[a, 5])
             surf[a] = rob[a, 10]
             pen[a] = n * (xr0 - surf[a])
+            rob[a, 19] = 0.0  # the estimate no longer fits: no prior for the next contact
             estimator_reset(est_p, est, a, X_f[a])
             estimator_outputs(est_p, est, a, est_out[a])
         elif ev == EV_TRUST:
@@ -535,6 +559,15 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             surf[a] = est_out[a, OUT_XE]
             trusted[a, 0] = est_out[a, OUT_K]
             trusted[a, 1] = est_out[a, OUT_B]
+            if robust and est_p.retouch_prior > 0.5:
+                rob[a, 19] = 1.0
+                rob[a, 20] = est_out[a, OUT_K]
+                rob[a, 21] = est_out[a, OUT_B]
+                rob[a, 22] = est_out[a, OUT_XE]
+                rob[a, 23] = est[a, EST_P + 0]
+                rob[a, 24] = est[a, EST_P + 1]
+                rob[a, 25] = est[a, EST_P + 4]
+                rob[a, 26] = est[a, EST_RESID_MS]
         if new == ADMIT:
             admittance_step(adm_p, adm, a, fh_n, trusted[a, 0], trusted[a, 1], False, pva)
             u = surf[a] + n * pva[0]
