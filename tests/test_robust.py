@@ -223,7 +223,8 @@ def _session(legacy=False, **kw):
 
 #: the estimator before 2026-12-17: exponential forgetting, the paper's prior, the force freeze
 OLD_ESTIMATOR = {"estimator.forgetting": 0.9, "estimator.p0": 1e4, "estimator.offset_memory": 0.0,
-                 "estimator.update_inside": False, "estimator.force_threshold": 0.2}
+                 "estimator.update_inside": False, "estimator.force_threshold": 0.2,
+                 "estimator.retouch_prior": False}
 
 
 @pytest.mark.slow
@@ -371,8 +372,12 @@ def test_the_relaxed_gate_engages_the_admittance_under_heavy_noise():
     After 0.5 s the gate accepts 5 %, every contact reaches admittance and K^ ends within 10 %
     (measured 0.86 and 1.04 s after the onsets). With the relaxed limit off the learning phase's
     probe still excites the estimate to 1 % (2.6 and 3.3 s); with the probe off too the gate
-    stays shut."""
-    noise = {"sensor.noise_std": 0.3}
+    stays shut. Every contact learns afresh here (``retouch_prior`` off); with the defaults the
+    second contact starts from the first one's estimate and also engages within 10 %."""
+    default = _session(**{"sensor.noise_std": 0.3})
+    assert default["contacts_n"] >= 2 and default["contacts_admittance_all"], default["problems"]
+    assert all(c["K_rel_error_end"] <= 0.10 for c in default["contacts"])
+    noise = {"sensor.noise_std": 0.3, "estimator.retouch_prior": False}
     m = _session(**noise)
     assert m["contacts_n"] >= 2 and m["contacts_admittance_all"], m["problems"]
     assert all(c["K_rel_error_end"] <= 0.10 for c in m["contacts"])
@@ -683,11 +688,13 @@ def test_a_distrusted_estimate_learns_again():
     learning (EV_DISTRUST), bumpless, with the estimator reset: the next push teaches it again,
     and K^ ends within 10 % (5.6 % measured). With the offset memory of 1 s, the default until
     2026-12-17: with 0.3 s no variant of either envelope sweep takes this path (variant 13's
-    estimate then runs down with the gate open, docs/robustness.md)."""
+    estimate then runs down with the gate open, docs/robustness.md). The second contact learns
+    afresh (``retouch_prior`` off: from the first contact's estimate it starts right and no
+    distrust happens)."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
-    tr = simulate(p.scenarios[13].override({"estimator.offset_memory": 1.0}))
+    tr = simulate(p.scenarios[13].override({"estimator.offset_memory": 1.0, "estimator.retouch_prior": False}))
     sel = tr["sel"][:, 0]
     k = np.flatnonzero((sel[1:] == 1) & (sel[:-1] == 2)) + 1  # admittance -> learning
     assert len(k) == 1 and tr["gate"][k[0], 0] == 0.0

@@ -488,11 +488,17 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                         tare[0, a] += n * f_dec
                         rob[a, 0] = 0.0
                         rob[a, 11] = 0.0
-                elif state == LEARN and gate and (est[a, EST_PRIOR_BAND] <= 0.0 or fh_n >= sp.leave_force):
-                    # (a gate opened on the last contact's estimate hands it on once the operator
-                    # pushes: a re-touch that is not pushed on stays in the learning phase, whose
-                    # release lets go of it; in admittance an uncompensated 6 kg tool's sag held
-                    # 1.1 N on 933 N/m for 0.14 s while the operator pushed 0.02 N)
+                elif state == LEARN and gate and (est[a, EST_PRIOR_BAND] <= 0.0 or (not releasing and (
+                        f_dec <= fh_n + thr or est[a, EST_N_UPD] >= est_p.gate_relax_updates))):
+                    # (a gate opened on the last contact's estimate hands it on while the operator
+                    # pushes or advances and the touch does not press beyond the push: a re-touch
+                    # that is let go stays in the learning phase, whose release lets go of it (in
+                    # admittance an uncompensated 6 kg tool's sag held 1.1 N on 933 N/m for 0.14 s
+                    # while the operator pushed 0.02 N), and an impact's overshoot is the
+                    # learning phase's to take back (the admittance does not feed the force back:
+                    # handed on 50 ms into a landing on 50 000 N/m it held 5.7 N for a 2.2 N push),
+                    # at most until gate_relax_after: an uncompensated tool's sag presses beyond
+                    # the push for good (fig. 9 B), and it waited through whole contacts)
                     new = ADMIT
                     ev = EV_TRUST
                 elif state == ADMIT and not gate and not releasing:

@@ -113,6 +113,13 @@ sigma)`` in force, at ``probe_hz``, at most ``probe_speed_max``, excites the est
 (``reference._probe_goal``; a constant light touch does not move the penetration, and with the
 offset a random walk nothing else tells ``K``).
 
+A re-touch (``estimator.retouch_prior``): a contact that begins within ``exit_margin`` of the
+last trusted surface starts its estimator from that estimate (``estimator_reset_prior``), whose
+gate opens on agreeing samples; the learning phase hands it on while the operator pushes or
+advances, once the averaged reading is within the entry threshold of the push (an impact's
+overshoot is the learning phase's to take back) or ``gate_relax_after`` has passed (a sagging
+uncompensated tool presses beyond the push for good). A distrusted estimate is not reused.
+
 ``jerk_max`` (finite): the mapped leader acceleration the free reference feeds forward is
 rate limited (an Omni hitting a joint stop is an acceleration step).
 """
