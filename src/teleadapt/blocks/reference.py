@@ -488,7 +488,8 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                         tare[0, a] += n * f_dec
                         rob[a, 0] = 0.0
                         rob[a, 11] = 0.0
-                elif state == LEARN and gate and (est[a, EST_PRIOR_BAND] <= 0.0 or (not releasing and (
+                elif state == LEARN and gate and (est[a, EST_PRIOR_BAND] <= 0.0 or (
+                        not releasing and (fh_n >= sp.leave_force or rob[a, 4] <= 0.0) and (
                         f_dec <= fh_n + thr or est[a, EST_N_UPD] >= est_p.gate_relax_updates))):
                     # (a gate opened on the last contact's estimate hands it on while the operator
                     # pushes or advances and the touch does not press beyond the push: a re-touch
@@ -498,7 +499,10 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # learning phase's to take back (the admittance does not feed the force back:
                     # handed on 50 ms into a landing on 50 000 N/m it held 5.7 N for a 2.2 N push),
                     # at most until gate_relax_after: an uncompensated tool's sag presses beyond
-                    # the push for good (fig. 9 B), and it waited through whole contacts)
+                    # the push for good (fig. 9 B), and it waited through whole contacts; an
+                    # operator who only advances, not pushing, gets it once the release's back-off
+                    # is gone: unwound at the hand-on, the reference ran 3.3 mm in within 0.13 s
+                    # and a sagging tool 3 mm ahead of it pressed 1.4 N against a 1.06 N limit)
                     new = ADMIT
                     ev = EV_TRUST
                 elif state == ADMIT and not gate and not releasing:

@@ -115,8 +115,8 @@ offset a random walk nothing else tells ``K``).
 
 A re-touch (``estimator.retouch_prior``): a contact that begins within ``exit_margin`` of the
 last trusted surface starts its estimator from that estimate (``estimator_reset_prior``), whose
-gate opens on agreeing samples; the learning phase hands it on while the operator pushes or
-advances, once the averaged reading is within the entry threshold of the push (an impact's
+gate opens on agreeing samples; the learning phase hands it on while the operator pushes (or
+advances with no release back-off left to unwind), once the averaged reading is within the entry threshold of the push (an impact's
 overshoot is the learning phase's to take back) or ``gate_relax_after`` has passed (a sagging
 uncompensated tool presses beyond the push for good). A distrusted estimate is not reused.
 
