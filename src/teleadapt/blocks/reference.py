@@ -113,6 +113,10 @@ _PROBE_K_REL = 0.5
 _PROBE_RISE = 0.2
 _PROBE_LIMIT_SHARE = 0.8
 
+#: a released trusted contact ends once the follower is this share of exit_margin (plus what the
+#: reading could press it in) outside the trusted surface
+_SURFACE_MARGIN = 0.05
+
 #: a follower withdrawing faster than this does not enter a contact, m/s
 _ENTRY_WITHDRAW_SPEED = 0.005
 
@@ -463,6 +467,13 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     if w_k < w_on:
                         w_on = w_k
                 withdrawn = releasing and (depth < -sp.exit_margin or d_on < -w_on)
+                if releasing and state == ADMIT and trusted[a, 0] > 0.0 and not withdrawn:
+                    # a trusted contact let go, the follower outside the trusted surface by more
+                    # than the reading could press it in (and _SURFACE_MARGIN for the surface's
+                    # own error): it touches nothing, the reading is drift (0.28 N of it held the
+                    # state 0.5 s while a sagging follower crept out the 1 mm past the onset point)
+                    f_w = f_dec if f_dec > thr else thr
+                    withdrawn = depth < -(f_w / trusted[a, 0] + _SURFACE_MARGIN * sp.exit_margin)
                 # the follower and the mapped leader are exit_margin outside where the touch
                 # began and nothing is read: no contact, whatever the operator's force (under
                 # 0.3 N of noise on 50 N/m the estimate ran 30 mm out and an operator pressing

@@ -104,8 +104,10 @@ surface or ``exit_margin`` behind the follower) the estimate is not updated: wha
 reads on its way out is the release plus whatever the sensor drifted meanwhile, and a gate that
 closes then does not send it back to learning. A released learning contact's withdrawal counts
 from the surface the untrusted estimate puts (``F_onset / K^``, ``K^`` at its lower bound), once
-its relative standard error is under 0.25. No contact begins while the follower withdraws faster
-than 5 mm/s (a static object's force only falls then).
+its relative standard error is under 0.25. A released trusted contact also ends once the follower
+is outside the trusted surface by ``max(reading, threshold) / K^`` plus 0.05 ``exit_margin``: a
+spring cannot press it from there, the reading is drift. No contact begins while the follower
+withdraws faster than 5 mm/s (a static object's force only falls then).
 
 The probe (``probe_noise_k > 0``): while learning, the operator pushing and the gate shut for
 ``probe_after`` s, a sinusoidal penetration dither of ``max(probe_force_min, probe_noise_k
