@@ -853,3 +853,20 @@ def test_a_retouch_starts_from_the_last_trusted_estimate():
         if idx == 55:
             # measured: admittance 0.051 s after the onset (off: never, in 0.68 s)
             assert c["admittance_after_s"] < 0.2 and not m_off["contacts"][slow_contact]["admittance"]
+
+
+def test_a_released_trusted_contact_ends_at_its_surface():
+    """envelope-interior-s2 variant 37 (9.1 kg without the follower's compensator, 8514 N/m,
+    0.036 N/s of drift): after the second pull-away the drifted reading stays at 0.2-0.38 N while
+    the follower is 0.42 mm outside the trusted surface, where the trusted K^ would read -3.5 N.
+    Counted from the onset point the sagging follower took 0.5 s to creep out the 1 mm; at the
+    trusted surface (plus what the reading could press it in, plus 0.25 mm) the contact ends at
+    once: no false contact over 0.1 s (measured 0.062 s, 0.515 s before)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s2.toml")
+    v = p.variants[37]
+    assert not v["follower.compensator.enabled"] and v["sensor.drift"] > 0.03
+    m = compute_metrics(simulate(p.scenarios[37]))
+    assert m["healthy"], m["problems"]
+    assert m["false_contact_max_s"] < 0.1
