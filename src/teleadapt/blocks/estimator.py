@@ -451,8 +451,9 @@ def estimator_reset_prior(p, state, axis, x0, k, b, xe, pkk, pkb, pbb, resid_ms)
     (``pkk, pkb, pbb``, normalised) and its averaged squared residual; the offset stays
     uninformed (``P_cc = p0``: the sensor's offset and the surface's position are learnt
     afresh). Raised where needed so that ``K^``'s relative standard error is at least
-    ``gate_max_k_std``: a prior no stronger than what the gate asks, which new excitation
-    outweighs within tens of samples. Sets ``PRIOR_K`` and ``PRIOR_BAND`` (the gate's criteria
+    ``gate_max_k_std``: a prior no weaker than what the gate asks. A prior taught by a deep
+    contact stays stronger than that; a push on a different object then refutes it rather than
+    outweighing it (51-313 ms under a 2 N push, tests/blocks/test_estimator.py). Sets ``PRIOR_K`` and ``PRIOR_BAND`` (the gate's criteria
     and the prior's refutation, module docstring).
 
     Parameters
