@@ -451,9 +451,10 @@ def estimator_reset_prior(p, state, axis, x0, k, b, xe, pkk, pkb, pbb, resid_ms)
     (``pkk, pkb, pbb``, normalised) and its averaged squared residual; the offset stays
     uninformed (``P_cc = p0``: the sensor's offset and the surface's position are learnt
     afresh). Raised where needed so that ``K^``'s relative standard error is at least
-    ``gate_max_k_std``: a prior no weaker than what the gate asks. A prior taught by a deep
-    contact stays stronger than that; a push on a different object then refutes it rather than
-    outweighing it (51-313 ms under a 2 N push, tests/blocks/test_estimator.py). Sets ``PRIOR_K`` and ``PRIOR_BAND`` (the gate's criteria
+    ``gate_max_k_std``: a prior no more certain than the gate asks. That bounds its standard
+    error, not its weight against new samples (a prior from a deep contact keeps a large one): a
+    push on a different object refutes it rather than outweighing it (51-313 ms under a 2 N
+    push, tests/blocks/test_estimator.py). Sets ``PRIOR_K`` and ``PRIOR_BAND`` (the gate's criteria
     and the prior's refutation, module docstring).
 
     Parameters
