@@ -446,7 +446,8 @@ def estimator_reset(p, state, axis, x0):
 
 @njit(cache=True)
 def estimator_reset_prior(p, state, axis, x0, k, b, xe, pkk, pkb, pbb, resid_ms):
-    """Contact onset from an earlier contact's estimate: :func:`estimator_reset`, then
+    """Contact onset from an earlier contact's estimate (guard c with a prior; eq. 46-48 then run
+    from it): :func:`estimator_reset`, then
     ``theta = [k l, b v, k (x0 - xe)]`` with the ``[K, B]`` block of ``P`` from that contact
     (``pkk, pkb, pbb``, normalised) and its averaged squared residual; the offset stays
     uninformed (``P_cc = p0``: the sensor's offset and the surface's position are learnt
@@ -491,11 +492,13 @@ def estimator_reset_prior(p, state, axis, x0, k, b, xe, pkk, pkb, pbb, resid_ms)
     row[P + 3] = pkb * scale
     row[P + 4] = pbb * scale
     row[RESID_MS] = resid_ms
-    rel = np.sqrt(resid_ms * row[P + 0]) / (k * l) if k > 0.0 else 0.0
-    if rel < p.gate_max_k_std:
-        rel = p.gate_max_k_std
     row[PRIOR_K] = k
-    row[PRIOR_BAND] = 3.0 * rel * k if k > 0.0 else 0.0
+    row[PRIOR_BAND] = 0.0
+    if k > 0.0:
+        rel = estimator_k_rel_std(p, state, axis)
+        if rel < p.gate_max_k_std:
+            rel = p.gate_max_k_std
+        row[PRIOR_BAND] = 3.0 * rel * k
 
 
 @njit(cache=True)
