@@ -132,6 +132,13 @@ def test_numba_cache_dir(tmp_path):
 def test_user_wide_cache(tmp_path):
     """A non-root user with a read-only install: numba falls back to ~/.cache/numba."""
     if _can_drop:  # root: run the probe as nobody, from a folder nobody can read but not write
+        r = subprocess.run(["setpriv", f"--reuid={_NOBODY}", f"--regid={_NOBODY}", "--clear-groups",
+                            sys.executable, "-c", "import numpy, numba"], capture_output=True, text=True,
+                           timeout=120, cwd="/")
+        if r.returncode != 0:
+            # (a checkout under a folder only root may enter, e.g. mktemp -d: nobody cannot run
+            # this interpreter's environment at all, so the read-only install cannot be probed)
+            pytest.skip(f"user nobody cannot import numpy/numba from {sys.executable}: {r.stderr.strip()[-200:]}")
         base = Path(tempfile.mkdtemp(prefix="teleadapt-uw-"))
         os.chmod(base, 0o755)
     else:
