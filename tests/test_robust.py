@@ -690,11 +690,13 @@ def test_a_distrusted_estimate_learns_again():
     2026-12-17: with 0.3 s no variant of either envelope sweep takes this path (variant 13's
     estimate then runs down with the gate open, docs/robustness.md). The second contact learns
     afresh (``retouch_prior`` off: from the first contact's estimate it starts right and no
-    distrust happens)."""
+    distrust happens), and its gate's limit relaxed as a step (``gate_relax_ramp`` 0, as
+    before 2026-12-22: with the ramp the second contact is handed on later and never distrusted)."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
-    tr = simulate(p.scenarios[13].override({"estimator.offset_memory": 1.0, "estimator.retouch_prior": False}))
+    tr = simulate(p.scenarios[13].override({"estimator.offset_memory": 1.0, "estimator.retouch_prior": False,
+                                            "estimator.gate_relax_ramp": 0.0}))
     sel = tr["sel"][:, 0]
     k = np.flatnonzero((sel[1:] == 1) & (sel[:-1] == 2)) + 1  # admittance -> learning
     assert len(k) == 1 and tr["gate"][k[0], 0] == 0.0
@@ -710,15 +712,20 @@ def test_the_pull_away_of_a_drifted_hold_keeps_the_estimate():
     the pull-away the follower leaves the surface while the reading stays at the drift walked
     since the contact's onset (0.23 N on average, under 0.08 N of noise). The walked estimate predicted that reading as a push,
     and those samples ran K^ from 568 to 363 N/m in 0.5 s; the contact push without the walk
-    predicts none, and K^ holds while the follower withdraws (the run healthy)."""
+    predicts none, and K^ holds while the follower withdraws (the run healthy). Since 2026-12-22
+    the release at the trusted surface takes that walked drift out of the reading, and the
+    contact ends at 24.73 s, 0.5 mm out (0.43 mm past 24.75 s before)."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
     tr = simulate(p.scenarios[30])
     t = tr.t
-    w = (t > 24.35) & (t < 24.75)
+    sel = tr["sel"][:, 0]
+    end = t[np.flatnonzero((t > 24.0) & (sel == 0))[0]]  # the release
+    assert 24.6 < end < 24.75
+    w = (t > 24.35) & (t < end)
     assert np.all(tr["sel"][w, 0] == 2) and tr["F_em"][w, 0].mean() > 0.2 and np.all(tr["F_e"][w, 0] == 0.0)
-    assert tr["X_f"][w, 0].max() - tr["X_f"][w, 0].min() > 5e-4  # the follower withdraws
+    assert tr["X_f"][w, 0].max() - tr["X_f"][w, 0].min() > 4e-4  # the follower withdraws
     assert np.ptp(tr["K_hat"][w, 0]) == 0.0
     assert compute_metrics(tr)["healthy"]
 

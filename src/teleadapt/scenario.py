@@ -293,6 +293,7 @@ class Estimator(_M):
     gate_max_k_std: float = Field(0.01, gt=0.0, description="largest relative standard error of K^ with which the gate may open")
     gate_relaxed_k_std: float = Field(0.05, ge=0.0, le=10.0, description="the same limit once gate_relax_after has passed since the contact onset without the gate opening (0: off, the paper rule): a coarser estimate where the noise never allows a precise one")
     gate_relax_after: float = Field(0.5, ge=0.0, le=1e4, description="time of estimator updates since the contact onset after which gate_relaxed_k_std applies, s")
+    gate_relax_ramp: float = Field(4.0, ge=0.0, le=1e4, description="time over which the accepted relative standard error rises from gate_max_k_std to gate_relaxed_k_std once gate_relax_after has passed, s (0: a step): an estimate that the contact could still make precise is not handed on coarse")
     gate_min_force_range: float = Field(0.3, ge=0.0, le=1e4, description="force range since the contact onset (above 6 residual RMS) that satisfies the excitation criterion instead of gate_min_range, N (0: off, the paper rule); reachable on any stiffness")
     k_prior: NonNeg = Field(0.0, le=1e7, description="stiffness a reset starts from, N/m (paper: theta(0) = 0)")
     b_prior: NonNeg = Field(0.0, le=1e6, description="damping a reset starts from, N s/m (paper: theta(0) = 0)")

@@ -164,7 +164,8 @@ def build(sc: Scenario) -> Built:
                auto_reset_after=e.auto_reset_after if e.auto_reset_after > 0 else np.inf,
                gate_min_force_range=e.gate_min_force_range,
                offset_walk=(sc.dt / e.offset_memory) ** 2 if e.offset_memory > 0 else 0.0,
-               update_inside=e.update_inside, retouch_prior=e.retouch_prior)
+               update_inside=e.update_inside, retouch_prior=e.retouch_prior,
+               gate_relax_ramp_updates=round(e.gate_relax_ramp / sc.dt))
     with blas_one_thread():  # OpenBLAS threads hang in expm's solve (teleadapt._threads)
         bw = butterworth(sc.filter.order, sc.filter.cutoff_hz, dt, method=sc.filter.method)
     lim = limiter(sc.limiter.x_max, sc.limiter.v_max)

@@ -710,3 +710,70 @@ def test_a_push_on_a_different_object_refutes_the_prior(K1, K2):
     w = np.nonzero(wrong)[0]
     assert w.size == 0 or w[-1] - w[0] + 1 == w.size  # one run: none after the refutation
     assert abs(res[-1, OUT_K] / K2 - 1) < 0.05 and g[-1]  # measured 0.3 %, 0.3 %, 2.1 %
+
+
+# ---------------------------------------------------------------------------------------
+# (6) the relaxed gate's ramp (gate_relax_ramp_updates)
+# ---------------------------------------------------------------------------------------
+
+def _dithered(K, noise, seed, n=8000):
+    """A 1 mm hold on ``(K, 10 N s/m, 0.6 m)`` with a 0.4 mm, 4 Hz dither (the learning phase's
+    probe) under ``noise``: positions, velocities, forces."""
+    t = np.arange(n) * DT
+    d = 1e-3 + 4e-4 * np.sin(2 * np.pi * 4.0 * t)
+    v = 4e-4 * 2 * np.pi * 4.0 * np.cos(2 * np.pi * 4.0 * t)
+    x, xd, f = contact(K, 10.0, 0.6, 1.0, d, v)
+    return x, xd, f + noise * np.random.default_rng(seed).standard_normal(n)
+
+
+def _opening(p, x, xd, f):
+    st = estimator_state(p, x0=0.6)
+    res = estimate(p, x, xd, f, st=st)
+    return int(np.argmax(res[:, OUT_GATE] > 0.5)) if res[:, OUT_GATE].any() else None, res
+
+
+def test_the_relaxed_limit_rises_over_the_ramp():
+    """With the ramp the gate opens where the standard error of K^ first meets
+    ``gate_max_k_std + (gate_relaxed_k_std - gate_max_k_std) (n - gate_relax_updates) / ramp``,
+    later than with the step and on a smaller standard error."""
+    K = 500.0
+    x, xd, f = _dithered(K, 0.3, seed=3)
+    step = wrls(**ROBUST)
+    ramp = wrls(**ROBUST, gate_relax_ramp_updates=4000)
+    i_step, _ = _opening(step, x, xd, f)
+    i_ramp, _ = _opening(ramp, x, xd, f)
+    assert i_step is not None and i_ramp is not None and i_ramp > i_step
+
+    def rel_and_limit(i):
+        st = estimator_state(ramp, x0=0.6)
+        estimate(ramp, x[:i + 1], xd[:i + 1], f[:i + 1], st=st)
+        n = st[0, E.N_UPD]
+        lim = 0.01 + 0.04 * min(1.0, (n - 500) / 4000)
+        return E.estimator_k_rel_std(ramp, st, 0), lim
+
+    rel, lim = rel_and_limit(i_ramp)
+    rel_prev, lim_prev = rel_and_limit(i_ramp - 1)
+    assert rel <= lim and rel_prev > lim_prev
+    assert 0.01 < lim < 0.05  # opened on the ramp, not at its end
+    rel_step, _ = rel_and_limit(i_step)
+    assert rel < rel_step
+
+
+def test_the_ramp_hands_on_fewer_coarse_estimates():
+    """Over 200 noise draws of the same dithered hold (0.3 N of noise on 500 N/m, no
+    excitation after the hand-on to mend it), K^ at the gate's opening: with the step 18 draws
+    are more than 10 % off, with the ramp 2; the 90th percentile of the error falls from
+    8.8 % to 6.3 % (measured)."""
+    K = 500.0
+    step = wrls(**ROBUST)
+    ramp = wrls(**ROBUST, gate_relax_ramp_updates=4000)
+    err = {"step": [], "ramp": []}
+    for seed in range(200):
+        x, xd, f = _dithered(K, 0.3, seed=100 + seed)
+        for name, p in (("step", step), ("ramp", ramp)):
+            i, res = _opening(p, x, xd, f)
+            assert i is not None
+            err[name].append(abs(res[i, OUT_K] / K - 1.0))
+    e_s, e_r = np.array(err["step"]), np.array(err["ramp"])
+    assert (e_r > 0.1).sum() < (e_s > 0.1).sum()
+    assert np.percentile(e_r, 90) < 0.8 * np.percentile(e_s, 90)

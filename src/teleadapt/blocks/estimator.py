@@ -140,6 +140,7 @@ __all__ = [
     "estimator_outputs",
     "estimator_theta",
     "estimator_k_rel_std",
+    "estimator_drift",
     "N_STATE",
     "N_OUT",
     "OUT_K",
@@ -256,6 +257,7 @@ class WRLSParams(NamedTuple):
     offset_walk: float = 0.0  # q added to P_cc at every update: the offset c as a random walk (0: off)
     update_inside: float = 0.0  # 1.0: the caller updates only in contact, inside the surface (reference.py)
     retouch_prior: float = 0.0  # 1.0: the caller starts a re-touch from the last trusted estimate (reference.py)
+    gate_relax_ramp_updates: float = 0.0  # updates over which the limit rises to gate_relaxed_k_std (0: a step)
 
 
 def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
@@ -268,7 +270,7 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
          auto_reset_after: float = 100.0, gate_min_force_range: float = 0.0,
          gate_relaxed_k_std: float = 0.0, gate_relax_updates: float = 0.0,
          offset_walk: float = 0.0, update_inside: bool = False,
-         retouch_prior: bool = False) -> WRLSParams:
+         retouch_prior: bool = False, gate_relax_ramp_updates: float = 0.0) -> WRLSParams:
     """Parameters of the WRLS estimator of eq. 42-48 with its guards and gate.
 
     Defaults: the paper's ``P(0) = 10000 I``, ``theta(0) = 0``, ``lambda = 0.90`` (sec. 5);
@@ -372,7 +374,9 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
                       gate_relax_updates=checked_float("gate_relax_updates", gate_relax_updates, 0.0, 1e12),
                       offset_walk=checked_float("offset_walk", offset_walk, 0.0, 1e6),
                       update_inside=1.0 if update_inside else 0.0,
-                      retouch_prior=1.0 if retouch_prior else 0.0)
+                      retouch_prior=1.0 if retouch_prior else 0.0,
+                      gate_relax_ramp_updates=checked_float("gate_relax_ramp_updates", gate_relax_ramp_updates,
+                                                            0.0, 1e12))
 
 
 def estimator_state(p: WRLSParams, x0=None) -> np.ndarray:
@@ -621,20 +625,32 @@ def estimator_step(p, state, axis, x, xdot, f):
     if row[GATE] > 0.5:
         if row[RESID_AVG] > p.gate_close_residual or k_hat < p.gate_k_min:
             row[GATE] = 0.0
-    elif (row[N_UPD] >= p.gate_min_updates
-          and (prior
-               or row[X_HI] - row[X_LO] >= p.gate_min_range
-               or (p.gate_min_force_range > 0.0
-                   and row[F_HI] - row[F_LO] >= p.gate_min_force_range + 6.0 * np.sqrt(row[RESID_MS])))
-          and row[RESID_AVG] <= p.gate_max_residual
-          and k_hat >= p.gate_k_min
-          and k_std <= (p.gate_relaxed_k_std if (p.gate_relaxed_k_std > p.gate_max_k_std
-                                                 and (row[N_UPD] >= p.gate_relax_updates or prior))
-                        else p.gate_max_k_std) * k_hat):
-        row[GATE] = 1.0
-        if prior and row[PRIOR_BAND] < PRIOR_OPEN_BAND * row[PRIOR_K]:
-            # trusted: from here K^ may move as far as the envelope's tolerance from the prior
-            row[PRIOR_BAND] = PRIOR_OPEN_BAND * row[PRIOR_K]
+    else:
+        # the accepted relative standard error: gate_max_k_std, then (gate_relax_updates on, or
+        # a prior) rising to gate_relaxed_k_std over gate_relax_ramp_updates
+        k_lim = p.gate_max_k_std
+        if p.gate_relaxed_k_std > p.gate_max_k_std:
+            if prior:
+                k_lim = p.gate_relaxed_k_std
+            elif row[N_UPD] >= p.gate_relax_updates:
+                ramp = (row[N_UPD] - p.gate_relax_updates) / p.gate_relax_ramp_updates \
+                    if p.gate_relax_ramp_updates > 0.0 else 1.0
+                if ramp >= 1.0:
+                    k_lim = p.gate_relaxed_k_std
+                else:
+                    k_lim = p.gate_max_k_std + ramp * (p.gate_relaxed_k_std - p.gate_max_k_std)
+        if (row[N_UPD] >= p.gate_min_updates
+                and (prior
+                     or row[X_HI] - row[X_LO] >= p.gate_min_range
+                     or (p.gate_min_force_range > 0.0
+                         and row[F_HI] - row[F_LO] >= p.gate_min_force_range + 6.0 * np.sqrt(row[RESID_MS])))
+                and row[RESID_AVG] <= p.gate_max_residual
+                and k_hat >= p.gate_k_min
+                and k_std <= k_lim * k_hat):
+            row[GATE] = 1.0
+            if prior and row[PRIOR_BAND] < PRIOR_OPEN_BAND * row[PRIOR_K]:
+                # trusted: from here K^ may move as far as the envelope's tolerance from the prior
+                row[PRIOR_BAND] = PRIOR_OPEN_BAND * row[PRIOR_K]
     return row[GATE]
 
 
@@ -655,6 +671,16 @@ def estimator_predict_contact(p, state, axis, x, xdot):
     row = state[axis]
     c = row[C0] if p.offset_walk > 0.0 else row[THETA + 2]
     return (x - row[X0]) / p.position_scale * row[THETA + 0] + xdot / p.velocity_scale * row[THETA + 1] + c
+
+
+@njit(cache=True)
+def estimator_drift(p, state, axis):
+    """The offset the estimate walked since the reset, ``c - c0`` (N; 0 while ``offset_walk = 0``):
+    under guard d the sensor's drift since the contact began, which the reading still holds."""
+    if p.offset_walk > 0.0:
+        row = state[axis]
+        return row[THETA + 2] - row[C0]
+    return 0.0
 
 
 @njit(cache=True)

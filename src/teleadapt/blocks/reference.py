@@ -64,6 +64,7 @@ from teleadapt.blocks.estimator import (
     RESID_MS as EST_RESID_MS,
     X0 as EST_X0,
     WRLSParams,
+    estimator_drift,
     estimator_hold,
     estimator_k_rel_std,
     estimator_outputs,
@@ -472,7 +473,18 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # than the reading could press it in (and _SURFACE_MARGIN for the surface's
                     # own error): it touches nothing, the reading is drift (0.28 N of it held the
                     # state 0.5 s while a sagging follower crept out the 1 mm past the onset point)
-                    f_w = f_dec if f_dec > thr else thr
+                    # The reading less the drift the estimate's offset walked through the contact
+                    # (guard d; 0.17 N of it after a 15 s hold on 98 N/m put the surface 1.7 mm
+                    # further out and held the state 0.35 s after the pull-away)
+                    # On the slow average (it lags a falling force: it errs on holding on), at
+                    # least its noise floor (noise_k of its sigma), not the entry threshold:
+                    # enter_force / K^ is 3 mm on 98 N/m
+                    f_w = rob[a, 11] - n * estimator_drift(est_p, est, a)
+                    f_n = sp.noise_k * np.sqrt(rob[a, 1] / (20.0 * sp.noise_window - 1.0))
+                    if not f_n > 0.0:
+                        f_n = thr
+                    if f_w < f_n:
+                        f_w = f_n
                     withdrawn = depth < -(f_w / trusted[a, 0] + _SURFACE_MARGIN * sp.exit_margin)
                 # the follower and the mapped leader are exit_margin outside where the touch
                 # began and nothing is read: no contact, whatever the operator's force (under
