@@ -877,3 +877,28 @@ def test_a_released_trusted_contact_ends_at_its_surface():
     m = compute_metrics(simulate(p.scenarios[37]))
     assert m["healthy"], m["problems"]
     assert m["false_contact_max_s"] < 0.1
+
+
+def test_a_soft_trusted_release_reads_the_reading_less_its_drift():
+    """envelope-interior-s2 variant 47 (98 N/m, 0.011 N/s of drift, 0.054 N of noise): after a
+    15 s hold the reading carries 0.17-0.25 N of drift out of the contact. Floored at the entry
+    threshold (0.3 N, 3 mm on 98 N/m) and with the drift in it, the release at the trusted
+    surface waited until the follower was 3.3 mm out: 0.35 s of contact state with nothing
+    inside. The slow average less the drift the estimate's offset walked (``estimator_drift``),
+    floored at its noise floor, ends it 0.11 s after the mapped leader left the object; with
+    the old reading of the rule it stays over 0.3 s."""
+    from teleadapt.blocks import estimator as E
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s2.toml")
+    v = p.variants[47]
+    assert v["objects.0.stiffness"] < 100 and v["sensor.drift"] > 0.01
+    tr = simulate(p.scenarios[47])
+    m = compute_metrics(tr)
+    assert m["healthy"], m["problems"]
+    assert m["false_contact_max_s"] < 0.15
+    # the walked drift is what the reading held at the release
+    st = E.estimator_state(E.wrls(offset_walk=1e-5))
+    st[0, E.THETA + 2], st[0, E.C0] = 0.4, 0.15
+    assert E.estimator_drift(E.wrls(offset_walk=1e-5), st, 0) == pytest.approx(0.25)
+    assert E.estimator_drift(E.wrls(), st, 0) == 0.0
