@@ -885,8 +885,8 @@ def test_a_soft_trusted_release_reads_the_reading_less_its_drift():
     threshold (0.3 N, 3 mm on 98 N/m) and with the drift in it, the release at the trusted
     surface waited until the follower was 3.3 mm out: 0.35 s of contact state with nothing
     inside. The slow average less the drift the estimate's offset walked (``estimator_drift``),
-    floored at its noise floor, ends it 0.11 s after the mapped leader left the object; with
-    the old reading of the rule it stays over 0.3 s."""
+    floored at its noise floor, ends it 0.11 s after the mapped leader left the object
+    (0.348 s before 2026-12-22)."""
     from teleadapt.blocks import estimator as E
     from teleadapt.sweep import plan
 
