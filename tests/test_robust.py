@@ -902,3 +902,22 @@ def test_a_soft_trusted_release_reads_the_reading_less_its_drift():
     st[0, E.THETA + 2], st[0, E.C0] = 0.4, 0.15
     assert E.estimator_drift(E.wrls(offset_walk=1e-5), st, 0) == pytest.approx(0.25)
     assert E.estimator_drift(E.wrls(), st, 0) == 0.0
+
+
+def test_a_release_back_off_comes_back_at_the_force_laws_pace():
+    """envelope-interior-s2 variant 44 and envelope-interior variant 33 (both compensators off,
+    a sagging 1.7 / 3.2 kg tool on 17 000 / 18 000 N/m, an operator whose push never exceeds
+    0.12 N): each time the learning phase stopped releasing, what was left of its back-off came
+    back at 25 mm/s and ran the sagging follower 0.3-0.9 mm into the object: 2.1-2.6 N spikes,
+    1.50 and 1.21 N sustained against bounds of 1.24 and 1.18 N. It now waits for the safety
+    back-off and comes back no faster than the safety law lets the force rise to its limit:
+    0.99 and 0.90 N (measured), both runs healthy."""
+    from teleadapt.sweep import plan
+
+    for spec, i, bound_share in (("envelope-interior-s2.toml", 44, 0.85), ("envelope-interior.toml", 33, 0.85)):
+        p = plan(ROOT / "sweeps" / spec)
+        v = p.variants[i]
+        assert not v["follower.compensator.enabled"] and v["objects.0.stiffness"] > 15000
+        m = compute_metrics(simulate(p.scenarios[i]))
+        assert m["healthy"], (spec, i, m["problems"])
+        assert m["sustained_force_max_N"] < bound_share * (2 * m["operator_push_peak_N"] + 1), (spec, i)

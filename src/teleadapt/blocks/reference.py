@@ -583,6 +583,15 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 xr0 += n * (rob[a, 4] + rob[a, 5])
             pen0 = n * (xr0 - surf[a])
             if pen0 < 0.0:
+                if safety and robust:
+                    # the reference is outside the surface the estimate puts, yet the follower
+                    # presses (it does not track its reference: a sagging tool): the admittance
+                    # starts at the surface and the safety back-off takes the difference, so the
+                    # reference stays where it held the force and moves in only as the force law
+                    # allows (started at the surface, it ran 0.3-0.9 mm into 17 000-18 000 N/m
+                    # and the sagging follower struck at 2.1-2.6 N under a 0.1 N push)
+                    rob[a, 5] -= pen0
+                    xr0 = surf[a]
                 pen0 = 0.0
             admittance_reset(adm_p, adm, a, pen0)
             butterworth_reset(bw_p, bw, a, xr0)
@@ -706,7 +715,25 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 r = vs if r > vs else (-vs if r < -vs else r)
                 rob[a, 4] += r * dt
             else:
-                rob[a, 4] -= vs * 0.1 * dt
+                # what is left of the release back-off comes back at 0.1 safety_speed, and in
+                # contact under the force safety layer no faster than its law lets the force
+                # rise to the limit (at 25 mm/s it ran a sagging follower 0.65 mm into
+                # 18 000 N/m in 26 ms, 2.1 N under a 0.02 N push)
+                ru = vs * 0.1
+                if safety and new != 0 and rob[a, 5] > 0.0:
+                    ru = 0.0  # the safety back-off comes back first, at its own law's pace
+                elif safety and new != 0:
+                    fl = sp.max_force
+                    if sp.push_factor > 0.0:
+                        fp = sp.push_factor * (fh_n if fh_n > 0.0 else 0.0) + sp.push_offset
+                        if fp < fl:
+                            fl = fp
+                    rf = sp.safety_rate * (fl - f_dec) / kg
+                    if rf < 0.0:
+                        rf = 0.0
+                    if rf < ru:
+                        ru = rf
+                rob[a, 4] -= ru * dt
             if rob[a, 4] < 0.0 or new == 0:
                 rob[a, 4] = 0.0
             saf0 = rob[a, 5]
