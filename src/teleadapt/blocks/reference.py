@@ -468,7 +468,18 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     if w_k < w_on:
                         w_on = w_k
                 withdrawn = releasing and (depth < -sp.exit_margin or d_on < -w_on)
-                if releasing and state == ADMIT and trusted[a, 0] > 0.0 and not withdrawn:
+                k_s = 0.0  # the stiffness and surface a release is judged against
+                x_s = 0.0
+                if state == ADMIT and trusted[a, 0] > 0.0:
+                    k_s = trusted[a, 0]
+                    x_s = surf[a]
+                elif state == LEARN and rob[a, 19] > 0.5 and rob[a, 20] > 0.0:
+                    # learning from the re-touch prior: the prior's surface is known as well
+                    # (a noisy reading entered 3 mm outside a surface trusted at 25 600 N/m, and
+                    # the release withdrew the 5 mm from that point for 0.6 s)
+                    k_s = rob[a, 20]
+                    x_s = rob[a, 22]
+                if releasing and k_s > 0.0 and not withdrawn:
                     # a trusted contact let go, the follower outside the trusted surface by more
                     # than the reading could press it in (and _SURFACE_MARGIN for the surface's
                     # own error): it touches nothing, the reading is drift (0.28 N of it held the
@@ -485,7 +496,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                         f_n = thr
                     if f_w < f_n:
                         f_w = f_n
-                    withdrawn = depth < -(f_w / trusted[a, 0] + _SURFACE_MARGIN * sp.exit_margin)
+                    withdrawn = n * (X_f[a] - x_s) < -(f_w / k_s + _SURFACE_MARGIN * sp.exit_margin)
                 # the follower and the mapped leader are exit_margin outside where the touch
                 # began and nothing is read: no contact, whatever the operator's force (under
                 # 0.3 N of noise on 50 N/m the estimate ran 30 mm out and an operator pressing
