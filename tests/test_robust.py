@@ -512,7 +512,10 @@ def test_a_slow_approach_keeps_its_light_touch_while_the_operator_advances():
     zero force for 1.4 s while the mapped leader went 0.8 mm in, and the second contact never
     reached admittance (envelope variant 24). While the mapped leader is ahead and advancing it
     keeps its light touch: both contacts reach admittance, the second within 0.5 s (measured
-    0.13 s)."""
+    0.13 s). Since 2026-12-22 the release back-off comes back at the force's pace and is kept
+    through the hand-on: the second contact is handed on after 0.445 s, and the follower then
+    waits 0.70 s off the surface while 0.56 mm of back-off comes back at 1.7 mm/s (30 (1.1 N) /
+    20 000 N/m, the operator pushing 0.08 N), pressing from there on."""
     tr = simulate(load_scenario(SESSION).override({
         "objects.0.stiffness": 20_000.0, "operator.approach_speed": 0.000357,
         "operator.actions.2.profile": [[0.0, 0.5], [13.5, 0.5], [14.0, 0.0]]}))
@@ -522,8 +525,13 @@ def test_a_slow_approach_keeps_its_light_touch_while_the_operator_advances():
     c2 = m["contacts"][1]
     assert c2["admittance_after_s"] < 0.5
     t = np.asarray(tr["t"])
-    inside = (t >= c2["t_start_s"]) & (t < c2["t_start_s"] + c2["duration_s"])
-    assert np.mean(np.asarray(tr["F_e"])[inside, 0] > 0.0) > 0.9  # pressing, not waiting off the surface
+    F = np.asarray(tr["F_e"])[:, 0]
+    sel = np.asarray(tr["sel"])[:, 0]
+    adm = (t >= c2["t_start_s"]) & (t < c2["t_start_s"] + c2["duration_s"]) & (sel == 2)
+    touch = int(np.flatnonzero(adm & (F > 0.0))[0])
+    assert t[touch] - t[np.flatnonzero(adm)[0]] < 0.8  # the back-off back at the force's pace
+    after = adm & (t >= t[touch])
+    assert np.mean(F[after] > 0.0) > 0.9  # then pressing, not waiting off the surface
 
 
 def test_actuator_limits_hold_the_omnis_tip_force_and_the_pumas_joint_torques():
@@ -681,31 +689,29 @@ def test_the_second_push_presses_in_admittance_under_drift():
 
 
 def test_a_distrusted_estimate_learns_again():
-    """envelope-interior variant 13 (10 kg tool, 2266 N/m, 0.5 N pushes, 0.009 N/s of drift):
-    in the second contact the operator barely pushes and the follower drifts off the surface in
-    admittance; the samples there (inside the estimated surface, which runs out as K^ falls)
-    take K^ from 253 to 59 N/m, the gate closes, and the axis goes from admittance back to
-    learning (EV_DISTRUST), bumpless, with the estimator reset: the next push teaches it again,
-    and K^ ends within 10 % (5.6 % measured). With the offset memory of 1 s, the default until
-    2026-12-17: with 0.3 s no variant of either envelope sweep takes this path (variant 13's
-    estimate then runs down with the gate open, docs/robustness.md). The second contact learns
-    afresh (``retouch_prior`` off: from the first contact's estimate it starts right and no
-    distrust happens), and its gate's limit relaxed as a step (``gate_relax_ramp`` 0, as
-    before 2026-12-22: with the ramp the second contact is handed on later and never distrusted)."""
+    """A trusted estimate whose gate closes sends the axis from admittance back to learning
+    (EV_DISTRUST), bumpless, with the estimator reset: the next samples teach it again and K^
+    ends within 10 %. Until 2026-12-22 this was envelope-interior variant 13 with an offset memory
+    of 1 s (its second contact drifting off the surface in admittance); with the rules of that
+    day no variant of the three interior draws takes the path under that override with the
+    follower's compensator on, and this is envelope-interior variant 26 with the defaults (4.8 kg
+    without the follower's compensator, 3255 N/m, 0.046 N/s of drift): its re-touch from the
+    last trusted estimate is distrusted at 18.47 s (K^ 3226 -> 0, learnt afresh) and ends 0.7 %
+    off (measured)."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
-    tr = simulate(p.scenarios[13].override({"estimator.offset_memory": 1.0, "estimator.retouch_prior": False,
-                                            "estimator.gate_relax_ramp": 0.0}))
+    tr = simulate(p.scenarios[26])
     sel = tr["sel"][:, 0]
     k = np.flatnonzero((sel[1:] == 1) & (sel[:-1] == 2)) + 1  # admittance -> learning
     assert len(k) == 1 and tr["gate"][k[0], 0] == 0.0
+    x_r = tr["X_r"][:, 0]
+    assert np.abs(np.diff(x_r[k[0] - 5:k[0] + 5])).max() < 1e-4  # bumpless
     m = compute_metrics(tr)
     assert m["healthy"], m["problems"]
     last = m["contacts"][-1]
     assert last["t_start_s"] < tr.t[k[0]] < last["t_start_s"] + last["duration_s"] and last["admittance"]
     assert last["K_rel_error_end"] < 0.1
-
 
 def test_the_pull_away_of_a_drifted_hold_keeps_the_estimate():
     """envelope-interior variant 30 (0.033 N/s of drift, 723 N/m, a light second contact): at
@@ -839,7 +845,9 @@ def test_a_retouch_starts_from_the_last_trusted_estimate():
     83 % off). 55: 0.19 N of noise on 54 N/m; its third contact, 0.68 s long, ended before a
     fresh estimate's gate opened. Started from the last trusted estimate (``retouch_prior``)
     every pushed contact engages the admittance with K^ within 10 %; a re-touch the operator does
-    not push stays in the learning phase."""
+    not push stays in the learning phase. Since 2026-12-22 (the release back-off's return at the
+    force's pace) variant 13 learnt afresh ends within 10 % as well (0.6 %): only 55 still needs
+    the prior."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
@@ -850,7 +858,8 @@ def test_a_retouch_starts_from_the_last_trusted_estimate():
             runs[on] = compute_metrics(tr)
         m, m_off = runs[True], runs[False]
         assert m["healthy"], (idx, m["problems"])
-        assert not m_off["healthy"]  # the failure the prior mends
+        if idx == 55:
+            assert not m_off["healthy"]  # the failure the prior mends
         for c in m["contacts"]:
             if c["pushed_s"] > 0.1:
                 assert c["admittance"] and c["K_rel_error_end"] <= 0.10, (idx, c)
@@ -921,3 +930,22 @@ def test_a_release_back_off_comes_back_at_the_force_laws_pace():
         m = compute_metrics(simulate(p.scenarios[i]))
         assert m["healthy"], (spec, i, m["problems"])
         assert m["sustained_force_max_N"] < bound_share * (2 * m["operator_push_peak_N"] + 1), (spec, i)
+
+
+def test_a_drifted_entry_near_a_known_surface_is_let_go_in_time():
+    """Two drift or noise entries outside a surface the loop already knows, both let go within
+    the issue's 0.3 s. envelope-interior-s3 variant 41 (0.24 N of noise, 25 000 N/m): a reading
+    entered 3 mm outside the surface trusted at 25 600 N/m; learning from the re-touch prior,
+    the release is judged against the prior's surface as a trusted contact's is, and ends it at
+    once (0.616 s before). envelope-interior-s2 variant 24 (0.043 N/s of drift, 5833 N/m): a
+    drifted 0.25 N entered 0.7 mm outside the object with no prior; a reading that does not fall
+    over exit_margin of withdrawal is drift, and the learning release now withdraws at 20 mm/s
+    (0.518 s at 10 mm/s, measured)."""
+    from teleadapt.sweep import plan
+
+    for spec, i in (("envelope-interior-s3.toml", 41), ("envelope-interior-s2.toml", 24)):
+        p = plan(ROOT / "sweeps" / spec)
+        assert p.variants[i]["follower.compensator.enabled"]
+        m = compute_metrics(simulate(p.scenarios[i]))
+        assert m["healthy"], (spec, i, m["problems"])
+        assert m["false_contact_max_s"] < 0.3, (spec, i)

@@ -123,6 +123,8 @@ _ENTRY_WITHDRAW_SPEED = 0.005
 
 #: the release's least back-off speed while the operator pulls away, m/s
 _RELEASE_SPEED_MIN = 0.01
+#: ... and while learning, m/s
+_RELEASE_SPEED_MIN_LEARN = 0.02
 
 #: under the robust rule a sample updates the estimate only where it predicts at least this share
 #: of the entry threshold (guard e; 0.5 kept a pure spring's B^ over 0.5 N s/m for 3.8 s under
@@ -523,7 +525,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                         rob[a, 0] = 0.0
                         rob[a, 11] = 0.0
                 elif state == LEARN and gate and (est[a, EST_PRIOR_BAND] <= 0.0 or (
-                        not releasing and (fh_n >= sp.leave_force or rob[a, 4] <= 0.0) and (
+                        not releasing and (fh_n >= sp.leave_force or rob[a, 4] <= 0.0 or safety) and (
                         f_dec <= fh_n + thr or est[a, EST_N_UPD] >= est_p.gate_relax_updates))):
                     # (a gate opened on the last contact's estimate hands it on while the operator
                     # pushes or advances and the touch does not press beyond the push: a re-touch
@@ -536,7 +538,10 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # the push for good (fig. 9 B), and it waited through whole contacts; an
                     # operator who only advances, not pushing, gets it once the release's back-off
                     # is gone: unwound at the hand-on, the reference ran 3.3 mm in within 0.13 s
-                    # and a sagging tool 3 mm ahead of it pressed 1.4 N against a 1.06 N limit)
+                    # and a sagging tool 3 mm ahead of it pressed 1.4 N against a 1.06 N limit;
+                    # under the force safety layer the back-off comes back at the force's pace
+                    # and is kept through the hand-on: waiting for it to be gone, a slow approach
+                    # on 20 000 N/m bounced between touch and release and was never handed on)
                     new = ADMIT
                     ev = EV_TRUST
                 elif state == ADMIT and not gate and not releasing:
@@ -719,10 +724,13 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             rel0 = rob[a, 4]
             if new != 0 and releasing:
                 r = sp.safety_rate * f_dec / kg
-                if r < _RELEASE_SPEED_MIN:
+                r_min = _RELEASE_SPEED_MIN_LEARN if new == LEARN else _RELEASE_SPEED_MIN
+                if r < r_min:
                     # the operator pulls away: back off at least this fast (on a stiff K^ the law
-                    # above moved 0.35 mm/s, and a drifted 0.4 N reading held the contact 0.8 s)
-                    r = _RELEASE_SPEED_MIN
+                    # above moved 0.35 mm/s, and a drifted 0.4 N reading held the contact 0.8 s),
+                    # twice as fast while learning (a reading that does not fall over exit_margin
+                    # of withdrawal is drift: at 10 mm/s that test alone took 0.5 s)
+                    r = r_min
                 r = vs if r > vs else (-vs if r < -vs else r)
                 rob[a, 4] += r * dt
             else:
