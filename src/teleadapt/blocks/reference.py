@@ -486,12 +486,11 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # than the reading could press it in (and _SURFACE_MARGIN for the surface's
                     # own error): it touches nothing, the reading is drift (0.28 N of it held the
                     # state 0.5 s while a sagging follower crept out the 1 mm past the onset point)
-                    # The reading less the drift the estimate's offset walked through the contact
-                    # (guard d; 0.17 N of it after a 15 s hold on 98 N/m put the surface 1.7 mm
-                    # further out and held the state 0.35 s after the pull-away)
-                    # On the slow average (it lags a falling force: it errs on holding on), at
-                    # least its noise floor (noise_k of its sigma), not the entry threshold:
-                    # enter_force / K^ is 3 mm on 98 N/m
+                    # The reading: the slow average (it lags a falling force, so it errs on
+                    # holding on) less the drift the estimate's offset walked through the contact
+                    # (guard d; 0.17 N of it after a 15 s hold on 98 N/m held the state 0.35 s
+                    # after the pull-away), at least its noise floor (noise_k of its sigma), not
+                    # the entry threshold: enter_force / K^ is 3 mm on 98 N/m
                     f_w = rob[a, 11] - n * estimator_drift(est_p, est, a)
                     f_n = sp.noise_k * np.sqrt(rob[a, 1] / (20.0 * sp.noise_window - 1.0))
                     if not f_n > 0.0:
@@ -599,15 +598,6 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 xr0 += n * (rob[a, 4] + rob[a, 5])
             pen0 = n * (xr0 - surf[a])
             if pen0 < 0.0:
-                if safety and robust:
-                    # the reference is outside the surface the estimate puts, yet the follower
-                    # presses (it does not track its reference: a sagging tool): the admittance
-                    # starts at the surface and the safety back-off takes the difference, so the
-                    # reference stays where it held the force and moves in only as the force law
-                    # allows (started at the surface, it ran 0.3-0.9 mm into 17 000-18 000 N/m
-                    # and the sagging follower struck at 2.1-2.6 N under a 0.1 N push)
-                    rob[a, 5] -= pen0
-                    xr0 = surf[a]
                 pen0 = 0.0
             admittance_reset(adm_p, adm, a, pen0)
             butterworth_reset(bw_p, bw, a, xr0)
@@ -721,6 +711,11 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             if kg < sp.safety_k_floor:
                 kg = sp.safety_k_floor
             vs = sp.safety_speed
+            fmax = sp.max_force  # the force the safety layer holds to (the operator's push too)
+            if safety and sp.push_factor > 0.0:
+                fp = sp.push_factor * (fh_n if fh_n > 0.0 else 0.0) + sp.push_offset
+                if fp < fmax:
+                    fmax = fp
             rel0 = rob[a, 4]
             if new != 0 and releasing:
                 r = sp.safety_rate * f_dec / kg
@@ -742,12 +737,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 if safety and new != 0 and rob[a, 5] > 0.0:
                     ru = 0.0  # the safety back-off comes back first, at its own law's pace
                 elif safety and new != 0:
-                    fl = sp.max_force
-                    if sp.push_factor > 0.0:
-                        fp = sp.push_factor * (fh_n if fh_n > 0.0 else 0.0) + sp.push_offset
-                        if fp < fl:
-                            fl = fp
-                    rf = sp.safety_rate * (fl - f_dec) / kg
+                    rf = sp.safety_rate * (fmax - f_dec) / kg
                     if rf < 0.0:
                         rf = 0.0
                     if rf < ru:
@@ -757,11 +747,6 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 rob[a, 4] = 0.0
             saf0 = rob[a, 5]
             if safety:
-                fmax = sp.max_force
-                if sp.push_factor > 0.0:
-                    fp = sp.push_factor * (fh_n if fh_n > 0.0 else 0.0) + sp.push_offset
-                    if fp < fmax:
-                        fmax = fp
                 rob[a, 12] = fmax
                 r = sp.safety_rate * (f_dec - fmax) / kg
                 r = vs if r > vs else (-vs if r < -vs else r)

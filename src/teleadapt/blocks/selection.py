@@ -43,7 +43,8 @@ runs it, this module's :func:`selection_update` is the rule above):
 * ``release_pull``: when the operator no longer pushes and the mapped leader is outside the
   object, the learning phase aims at zero force (not ``enter_force``) and the reference
   backs off the object at a rate ``safety_rate (F / max(K^, safety_k_floor))``, at least 10 mm/s
-  (``blocks.reference._RELEASE_SPEED_MIN``: on a stiff K^ the rate alone is a crawl), until the
+  (``blocks.reference._RELEASE_SPEED_MIN``: on a stiff K^ the rate alone is a crawl; 20 mm/s
+  while learning, ``_RELEASE_SPEED_MIN_LEARN``), until the
   averaged force is below half the entry threshold; then the axis is free (a bumpless
   transfer to the mapped leader). The ``exit_margin`` release is not used (the follower
   is let go by force, not by the leader's distance), except that a released axis whose
@@ -118,9 +119,18 @@ offset a random walk nothing else tells ``K``).
 A re-touch (``estimator.retouch_prior``): a contact that begins within ``exit_margin`` of the
 last trusted surface starts its estimator from that estimate (``estimator_reset_prior``), whose
 gate opens on agreeing samples; the learning phase hands it on while the operator pushes (or
-advances with no release back-off left to unwind), once the averaged reading is within the entry threshold of the push (an impact's
+advances; without the force safety layer only with no release back-off left to unwind), once the averaged reading is within the entry threshold of the push (an impact's
 overshoot is the learning phase's to take back) or ``gate_relax_after`` has passed (a sagging
 uncompensated tool presses beyond the push for good). A distrusted estimate is not reused.
+A learning contact that started from the prior is released against the prior's surface as a
+trusted one is against its own.
+
+A release back-off that is no longer wanted (the operator pushes again, or advances) comes back
+at 0.1 ``safety_speed``; in contact under the force safety layer it waits while the safety
+back-off comes back and then returns no faster than the safety law lets the force rise to its
+limit, ``safety_rate (F_max - F) / max(K^, safety_k_floor)``. The release at a trusted surface
+reads the slow force average less the drift the estimate's offset walked through the contact
+(``estimator_drift``), at least that average's noise floor.
 
 ``jerk_max`` (finite): the mapped leader acceleration the free reference feeds forward is
 rate limited (an Omni hitting a joint stop is an acceleration step).
