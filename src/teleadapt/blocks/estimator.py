@@ -94,7 +94,10 @@ admittance model only when, since the last reset, *all* of
   the gate shut under sensor noise until K is actually determined); after
   ``gate_relax_updates`` updates without it, ``gate_relaxed_k_std`` (when larger) instead:
   a precise estimate where the noise allows one, a coarser one rather than none (0.3 N of
-  noise on 500 N/m never reaches 1 %, issue 12).
+  noise on 500 N/m never reaches 1 %, issue 12); with ``gate_relax_ramp_updates > 0`` the
+  limit rises linearly from ``gate_max_k_std`` to ``gate_relaxed_k_std`` over that many
+  updates (a 5 % estimate is more than 10 % off one time in twenty, and a constant push never
+  mends it: an estimate the contact can still make precise is not handed on coarse).
 
 After :func:`estimator_reset_prior` (a contact that starts from an earlier contact's estimate)
 the excitation criterion is taken as met (the earlier contact met it) and the standard-error
@@ -223,8 +226,9 @@ class WRLSParams(NamedTuple):
         Smallest force the residual is normalised by, N.
     auto_reset_after : float
         Consecutive frozen samples after which the next update resets the estimator.
-    gate_min_force_range, gate_relaxed_k_std, gate_relax_updates : float
-        Force-range excitation criterion and the relaxed standard-error limit (``wrls``).
+    gate_min_force_range, gate_relaxed_k_std, gate_relax_updates, gate_relax_ramp_updates : float
+        Force-range excitation criterion and the relaxed standard-error limit with its ramp
+        (``wrls``).
     offset_walk : float
         Random-walk variance added to ``P_cc`` per update, normalised (guard d).
     update_inside : float
@@ -320,6 +324,9 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
     gate_relaxed_k_std, gate_relax_updates : float
         The relative standard error of ``K^`` accepted once ``gate_relax_updates`` updates
         ran without the gate opening (0: off).
+    gate_relax_ramp_updates : float
+        Updates over which the accepted relative standard error rises from ``gate_max_k_std``
+        to ``gate_relaxed_k_std`` once ``gate_relax_updates`` ran, ``>= 0`` (0: a step).
     offset_walk : float
         ``q >= 0`` added to ``P_cc`` at every update (guard d): the offset ``c`` is a random
         walk, so that a slowly drifting force reading moves ``c`` and not ``K^``. 0: off.
