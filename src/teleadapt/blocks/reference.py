@@ -201,10 +201,17 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
 
 
 @njit(cache=True, inline="always")
+def _avg_sigma(var, window):
+    """The noise (N) of an exponential average over ``window`` samples of a white reading of
+    variance ``var`` (N^2): ``sqrt(var / (2 window - 1))``."""
+    return np.sqrt(var / (2.0 * window - 1.0))
+
+
+@njit(cache=True, inline="always")
 def _entry_threshold(sp, var):
     """The averaged force that enters a contact: ``max(enter_force, noise_k sigma)``, ``sigma`` the
     noise of the ``noise_window`` average from the raw variance ``var`` (N^2)."""
-    sig = np.sqrt(var / (2.0 * sp.noise_window - 1.0))
+    sig = _avg_sigma(var, sp.noise_window)
     return sp.noise_k * sig if sp.noise_k * sig > sp.enter_force else sp.enter_force
 
 
@@ -492,7 +499,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # after the pull-away), at least its noise floor (noise_k of its sigma), not
                     # the entry threshold: enter_force / K^ is 3 mm on 98 N/m
                     f_w = rob[a, 11] - n * estimator_drift(est_p, est, a)
-                    f_n = sp.noise_k * np.sqrt(rob[a, 1] / (20.0 * sp.noise_window - 1.0))
+                    f_n = sp.noise_k * _avg_sigma(rob[a, 1], 10.0 * sp.noise_window)
                     if not f_n > 0.0:
                         f_n = thr
                     if f_w < f_n:
