@@ -67,6 +67,23 @@ def test_a_blocking_run_gives_its_caller_its_own_priority_back(sc):
     assert priority_state() == before
 
 
+def test_a_pinned_run_keeps_one_cpu_and_gives_the_caller_its_set_back(sc, batch):
+    """``pin_cpu=True`` keeps the tick thread on one CPU (the last allowed one) while it runs,
+    says which in ``timing.json``, changes no tick, and leaves the caller its own CPU set."""
+    import os
+
+    if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one CPU (or no affinity control): nothing to pin")
+    before = os.sched_getaffinity(0)
+    res = run_headless(sc, "scripted", duration=0.3, period=5e-4, priority=False, pin_cpu=True)
+    assert res.timing["cpu"] == max(before)
+    assert os.sched_getaffinity(0) == before
+    for name in batch.names():
+        np.testing.assert_array_equal(res.trace[name], batch[name][:300], err_msg=name)
+    off = run_headless(sc, "scripted", duration=0.05, priority=False)
+    assert off.timing["cpu"] is None  # off by default
+
+
 def test_the_warming_tick_leaves_the_run_unchanged(sc, batch):
     """At 1 kHz the runner runs a warming tick on a copy of the state before each deadline
     (``warm_tick``); the ticks of the state itself stay those of ``teleadapt run``."""

@@ -85,6 +85,24 @@ def restore_priority(state) -> None:
             pass
 
 
+def pin_to_one_cpu():
+    """Pin the calling thread to the last CPU it may run on; returns ``(cpu, previous set)``, or
+    ``(None, None)`` where it cannot (one CPU, no ``sched_setaffinity``, refused). A thread that
+    sleeps most of each period and may wake on either core finds the other core's caches; kept
+    on one it finds its own (docs/live.md, measured)."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None, None
+    try:
+        allowed = os.sched_getaffinity(0)
+        if len(allowed) < 2:
+            return None, None
+        cpu = max(allowed)
+        os.sched_setaffinity(0, {cpu})
+        return cpu, allowed
+    except OSError:
+        return None, None
+
+
 def raise_priority(fifo_priority: int = 50, nice: int = -10) -> str:
     """Raise the calling thread's scheduling priority as far as allowed; says what it got."""
     if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO"):
@@ -221,6 +239,9 @@ class RealtimeRunner:
         in the caches; the state itself is not touched (docs/live.md, measured).
     priority : bool
         Try to raise the thread's scheduling priority.
+    pin_cpu : bool
+        Keep the thread on one CPU while it runs (:func:`pin_to_one_cpu`; its own set back after).
+        Off by default: on this 2-core machine it gained nothing (benchmarks/results/live_pin.json).
     timing_capacity : int
         Ticks whose times are kept (totals cover all).
     segment : callable, optional
@@ -231,7 +252,7 @@ class RealtimeRunner:
     def __init__(self, params, state, device: Device, *, period: float | None = None, n_ticks: int | None = None,
                  rec=None, rec_every: int = 1, built=None, estimator=None, snapshot_hz: float = 30.0,
                  spin_s: float = 3e-4, priority: bool = True, timing_capacity: int = 600_000, fh_log=None,
-                 segment=None, warm_tick: bool = True):
+                 segment=None, warm_tick: bool = True, pin_cpu: bool = False):
         self.P = params
         self.S = state
         self.device = device
@@ -257,6 +278,8 @@ class RealtimeRunner:
         self.warm_ticks = 0
         self.priority = bool(priority)
         self.priority_got = "not raised"
+        self.pin_cpu = bool(pin_cpu)
+        self.cpu_got = None
         self.times = TickTimes(timing_capacity if self.n_ticks is None else min(timing_capacity, self.n_ticks))
         self.segment = segment
         self.snapshot: Snapshot | None = None
@@ -321,9 +344,12 @@ class RealtimeRunner:
         gc_was = gc.isenabled()
         _rt.DRIVERS[self._slot] = self
         caller = priority_state()
+        cpus0 = None
         try:
             if self.priority:
                 self.priority_got = raise_priority()
+            if self.pin_cpu:
+                self.cpu_got, cpus0 = pin_to_one_cpu()
             warm_up(self.P, self.S, self.rec, self.rec_every, self.ep, self.es, self.fh_log, self.shadow)
             self.device.set_period(self.period)
             self.device.open(self.P, self.S, self.built)
@@ -363,6 +389,11 @@ class RealtimeRunner:
                     gc.enable()
                 _rt.DRIVERS.pop(self._slot, None)
                 restore_priority(caller)  # the calling thread back to its own priority
+                if cpus0 is not None:
+                    try:
+                        os.sched_setaffinity(0, cpus0)
+                    except OSError:
+                        pass
                 self._publish()
 
     def _finish_tick(self, now: float) -> None:
@@ -466,7 +497,7 @@ class RealtimeRunner:
 
     def summary(self) -> dict:
         out = timing_summary(self.times, self.period)
-        out.update({"priority": self.priority_got, "stop_reason": self.reason, "device": self.device.info(),
+        out.update({"priority": self.priority_got, "cpu": self.cpu_got, "stop_reason": self.reason, "device": self.device.info(),
                     "spin_s": self.spin_s, "warm_tick": self.warm_tick,
                     "warm_ticks": self.warm_ticks,
                     "wall_s": (self.t_end if math.isfinite(self.t_end) else time.perf_counter()) - self.t_start})
@@ -525,12 +556,12 @@ def write_timing_figure(timing: dict, path: Path):
 
 def run_headless(sc, device="scripted", *, duration: float | None = None, out=None, period: float | None = None,
                  priority: bool = True, device_options: dict | None = None, progress=None,
-                 warm_tick: bool = True) -> LiveResult:
+                 warm_tick: bool = True, pin_cpu: bool = False) -> LiveResult:
     """Run a scenario live without a page; write ``trace.npz``, ``metrics.json``,
     ``timing.json``, ``timing.png`` and ``scenario.toml`` into ``out`` (staged, swapped in whole).
 
     ``duration`` defaults to the scenario's; ``period`` to its ``dt`` (a period other than
-    ``dt`` runs the loop faster or slower than real time); ``warm_tick``: see
+    ``dt`` runs the loop faster or slower than real time); ``warm_tick``, ``pin_cpu``: see
     :class:`RealtimeRunner`.
     """
     from teleadapt import __version__
@@ -547,7 +578,7 @@ def run_headless(sc, device="scripted", *, duration: float | None = None, out=No
     P = prepare_device_params(b.params, dev)
     ep = _rt.est_params(P.leader.nominal, P.dt, on=dev.kind == "leader", derive_qd=True, write_meas=True)
     runner = RealtimeRunner(P, b.state, dev, period=period, n_ticks=n_ticks, rec=rec, rec_every=every, built=b,
-                            estimator=(ep, _rt.est_state()), priority=priority, warm_tick=warm_tick)
+                            estimator=(ep, _rt.est_state()), priority=priority, warm_tick=warm_tick, pin_cpu=pin_cpu)
     runner.run()  # compiles or loads the kernel before its clock starts
     if runner.error is not None and not isinstance(runner.error, DeviceError):
         raise runner.error
