@@ -691,17 +691,19 @@ def test_the_second_push_presses_in_admittance_under_drift():
 def test_a_distrusted_estimate_learns_again():
     """A trusted estimate whose gate closes sends the axis from admittance back to learning
     (EV_DISTRUST), bumpless, with the estimator reset: the next samples teach it again and K^
-    ends within 10 %. Until 2026-12-22 this was envelope-interior variant 13 with an offset memory
-    of 1 s (its second contact drifting off the surface in admittance); with the rules of that
-    day no variant of the three interior draws takes the path under that override with the
-    follower's compensator on, and this is envelope-interior variant 26 with the defaults (4.8 kg
-    without the follower's compensator, 3255 N/m, 0.046 N/s of drift): its re-touch from the
-    last trusted estimate is distrusted at 18.47 s (K^ 3226 -> 0, learnt afresh) and ends 0.7 %
-    off (measured)."""
+    ends within 10 %. Until the morning of 2026-12-22 this was envelope-interior variant 13 with
+    an offset memory of 1 s, then variant 26 with the defaults; with the two safety layers
+    holding one level (that afternoon) neither takes the path, and of the three interior draws
+    two variants do. This is envelope-interior-s2 variant 34 (2.1 kg with both the follower's
+    compensator and a 0.01 N/s drift, 151 N/m): its second contact is distrusted at 20.71 s
+    (K^ 136 -> 0), the reference 1.06 mm outside the onset point, where the limiter's floor on
+    the learning phase's penetration jumped it in until learning started where the reference is;
+    the contact ends 0.1 % off (measured)."""
     from teleadapt.sweep import plan
 
-    p = plan(ROOT / "sweeps" / "envelope-interior.toml")
-    tr = simulate(p.scenarios[26])
+    p = plan(ROOT / "sweeps" / "envelope-interior-s2.toml")
+    assert p.variants[34]["follower.compensator.enabled"]
+    tr = simulate(p.scenarios[34])
     sel = tr["sel"][:, 0]
     k = np.flatnonzero((sel[1:] == 1) & (sel[:-1] == 2)) + 1  # admittance -> learning
     assert len(k) == 1 and tr["gate"][k[0], 0] == 0.0
@@ -851,7 +853,7 @@ def test_a_retouch_starts_from_the_last_trusted_estimate():
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
-    for idx, slow_contact in ((13, 1), (55, 2)):
+    for idx in (13, 55):
         runs = {}
         for on in (True, False):
             tr = simulate(p.scenarios[idx].override({"estimator": {"retouch_prior": on}}))
@@ -865,10 +867,15 @@ def test_a_retouch_starts_from_the_last_trusted_estimate():
                 assert c["admittance"] and c["K_rel_error_end"] <= 0.10, (idx, c)
             else:
                 assert not c["admittance"], (idx, c)
-        c = m["contacts"][slow_contact]
         if idx == 55:
-            # measured: admittance 0.051 s after the onset (off: never, in 0.68 s)
-            assert c["admittance_after_s"] < 0.2 and not m_off["contacts"][slow_contact]["admittance"]
+            # the pushed re-touch after the pull-away (found by time, not by its index: a brush
+            # of the surface before it is a contact of its own since 2026-12-22's afternoon);
+            # measured: admittance 0.063 s after the onset (off: never, in 0.48 s)
+            def late(mm):
+                return [c for c in mm["contacts"] if c["object"] == 1 and c["t_start_s"] > 20 and c["pushed_s"] > 0.1]
+
+            (c,), (c_off,) = late(m), late(m_off)
+            assert c["admittance_after_s"] < 0.2 and not c_off["admittance"]
 
 
 def test_a_released_trusted_contact_ends_at_its_surface():
@@ -930,6 +937,29 @@ def test_a_release_back_off_comes_back_at_the_force_laws_pace():
         m = compute_metrics(simulate(p.scenarios[i]))
         assert m["healthy"], (spec, i, m["problems"])
         assert m["sustained_force_max_N"] < bound_share * (2 * m["operator_push_peak_N"] + 1), (spec, i)
+
+
+def test_the_reference_does_not_go_deeper_while_the_torque_layer_holds_the_force():
+    """envelope-interior-s3 variant 5 (both compensators off, a 6.6 kg tool, 2168 N/m, a 5 N
+    push): the sagging follower pressed 11.3 N (100 ms mean, 11.33 N peak) against the bound
+    of twice the push plus 1 N, 11.0 N. The torque-level layer holds the force at 0.9 of the
+    limit (9.9 N) while the reference-level back-off returned toward the limit itself and the
+    admittance's reference went deeper: each pushed against the other for 0.1 s after the
+    impact. Now, between the two levels the reference goes no deeper and below them the
+    back-off returns toward the torque layer's level: 10.21 N sustained, 10.33 N peak, no
+    impact overshoot (measured; seed 4's 14, 46 and 51, the same family, 11.1-11.3 N before,
+    10.2-10.4 N now)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s3.toml")
+    v = p.variants[5]
+    assert not v["follower.compensator.enabled"] and v["follower.perturbation.payload_kg"] > 6
+    m = compute_metrics(simulate(p.scenarios[5]))
+    assert m["healthy"], m["problems"]
+    bound = 2 * m["operator_push_peak_N"] + 1
+    assert m["sustained_force_max_N"] < 0.95 * bound
+    assert m["peak_force_N"] < 0.96 * bound
+    assert m["impact_overshoot_max_s"] <= 0.05
 
 
 def test_a_drifted_entry_near_a_known_surface_is_let_go_in_time():

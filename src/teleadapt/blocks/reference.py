@@ -320,6 +320,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
     vmax = sp.transfer_speed
     robust = sp.robust
     safety = sp.max_force < np.inf
+    torque_layer = safety and sp.force_gain + sp.force_rate + sp.force_damping > 0.0  # force_limit_torque acts
     # the mapped leader's acceleration, rate limited when jerk_max is finite (Omni at a stop)
     if sp.jerk_max < np.inf:
         jd = sp.jerk_max * dt
@@ -589,6 +590,12 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             xr0 = X_r[a] + n * (rob[a, 4] + rob[a, 5])
             surf[a] = rob[a, 10]
             pen[a] = n * (xr0 - surf[a])
+            if pen[a] < 0.0:
+                # the reference outside the onset point (the learning phase keeps its penetration
+                # >= 0): learning starts where the reference is (the limiter's floor jumped it
+                # 1.06 mm in to the onset point on 151 N/m)
+                surf[a] = xr0
+                pen[a] = 0.0
             rob[a, 19] = 0.0  # the estimate no longer fits: no prior for the next contact
             estimator_reset(est_p, est, a, X_f[a])
             estimator_outputs(est_p, est, a, est_out[a])
@@ -723,6 +730,10 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 fp = sp.push_factor * (fh_n if fh_n > 0.0 else 0.0) + sp.push_offset
                 if fp < fmax:
                     fmax = fp
+            # the level the back-offs come back to: with the torque-level layer on, where it holds
+            # the force (0.90 of the limit); the reference pushing in to the limit while that
+            # layer pushed out held a sagging 9.4 kg tool over its bound for 0.1 s after an impact
+            f_hold = _FORCE_LIMIT_SHARE * fmax if torque_layer else fmax
             rel0 = rob[a, 4]
             if new != 0 and releasing:
                 r = sp.safety_rate * f_dec / kg
@@ -744,7 +755,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 if safety and new != 0 and rob[a, 5] > 0.0:
                     ru = 0.0  # the safety back-off comes back first, at its own law's pace
                 elif safety and new != 0:
-                    rf = sp.safety_rate * (fmax - f_dec) / kg
+                    rf = sp.safety_rate * (f_hold - f_dec) / kg
                     if rf < 0.0:
                         rf = 0.0
                     if rf < ru:
@@ -756,6 +767,17 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             if safety:
                 rob[a, 12] = fmax
                 r = sp.safety_rate * (f_dec - fmax) / kg
+                if torque_layer:
+                    if f_dec > f_hold:
+                        # between the torque layer's level and the limit the reference goes no
+                        # deeper: the back-off takes up the mode's reference speed into the object
+                        vin = n * Xd_r[a]
+                        if r < vin:
+                            r = vin
+                        if r < 0.0:
+                            r = 0.0
+                    else:
+                        r = sp.safety_rate * (f_dec - f_hold) / kg
                 r = vs if r > vs else (-vs if r < -vs else r)
                 rob[a, 5] += r * dt
                 if rob[a, 5] < 0.0:

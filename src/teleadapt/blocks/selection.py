@@ -64,7 +64,11 @@ The reference layer cannot bound the force of a follower that does not track its
 torque (``force_gain``, ``force_rate``, ``force_damping``,
 :func:`teleadapt.blocks.reference.force_limit_torque`): over 0.90 of that limit, eq. 30 no
 longer cancels the measured force's excess but pushes back on it, with a damper on the speed
-into the object and an integral that holds a steady push at the limit.
+into the object and an integral that holds a steady push at the limit. With that second layer
+on, the two hold one level: above 0.90 of the limit the reference goes no deeper (the safety
+back-off takes up the mode's reference speed into the object), and below it the back-offs
+return toward 0.90 of the limit, not to the limit (the reference pushing in while the torque
+layer pushed out held a sagging 9.4 kg tool's force over its bound for 0.1 s after the impact).
 
 ``approach_speed_max`` (finite): on an object axis that is free, the reference moves into
 the object no faster than this (the follower then lags the mapped leader): the impact
@@ -128,7 +132,8 @@ trusted one is against its own.
 A release back-off that is no longer wanted (the operator pushes again, or advances) comes back
 at 0.1 ``safety_speed``; in contact under the force safety layer it waits while the safety
 back-off comes back and then returns no faster than the safety law lets the force rise to its
-limit, ``safety_rate (F_max - F) / max(K^, safety_k_floor)``. The release at a trusted surface
+limit, ``safety_rate (F_max - F) / max(K^, safety_k_floor)`` (``F_max`` 0.90 of the limit with
+the torque-level layer on). The release at a trusted surface
 reads the slow force average less the drift the estimate's offset walked through the contact
 (``estimator_drift``), at least that average's noise floor.
 
