@@ -87,9 +87,9 @@ def restore_priority(state) -> None:
 
 def pin_to_one_cpu():
     """Pin the calling thread to the last CPU it may run on; returns ``(cpu, previous set)``, or
-    ``(None, None)`` where it cannot (one CPU, no ``sched_setaffinity``, refused). A thread that
-    sleeps most of each period and may wake on either core finds the other core's caches; kept
-    on one it finds its own (docs/live.md, measured)."""
+    ``(None, None)`` where it cannot (one CPU, no ``sched_setaffinity``, refused). The idea: a
+    thread that sleeps most of each period may wake on the other core, away from its caches.
+    Measured on this 2-core machine it gained nothing (docs/live.md), so the runner leaves it off."""
     if not hasattr(os, "sched_setaffinity"):
         return None, None
     try:
