@@ -64,7 +64,8 @@ from teleadapt.blocks.passivity import (
 )
 from teleadapt.blocks.operator import S_FSTAR, S_XH, OperatorParams, operator_force, operator_intent_step
 from teleadapt.blocks.reference import OUTPUTS as REFERENCE_OUTPUTS
-from teleadapt.blocks.reference import ReferenceParams, ReferenceState, force_limit_torque, reference_kernel
+from teleadapt.blocks.reference import (ReferenceParams, ReferenceState, force_limit_torque, reference_kernel,
+                                        torque_limit_on)
 from teleadapt.blocks.sensor import SensorParams, SensorState, sensor_read
 from teleadapt.blocks.side import (
     SideParams,
@@ -480,7 +481,7 @@ def advance(P, S, rec, n_ticks, rec_every, rec_pos):
     r_bon, r_bx, r_bt0, r_bT, r_pva = R.blend_active, R.blend_anchor, R.blend_t0, R.blend_T, R.pva
     r_rob, r_accf = R.rob, R.acc_f
     F_lim = v[V.F_limit]
-    flim_on = r_sel_p.max_force < np.inf and r_sel_p.force_gain + r_sel_p.force_rate + r_sel_p.force_damping > 0.0
+    flim_on = torque_limit_on(r_sel_p)
     fl_gain, fl_rate, fl_damp = r_sel_p.force_gain, r_sel_p.force_rate, r_sel_p.force_damping
     fl_max, fl_margin = r_sel_p.max_force, r_sel_p.exit_margin
     X_r, Xd_r, Xdd_r, X_adm, r_sel = R.X_r, R.Xd_r, R.Xdd_r, R.X_adm, R.sel

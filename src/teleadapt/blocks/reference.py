@@ -201,6 +201,12 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
 
 
 @njit(cache=True, inline="always")
+def torque_limit_on(sp):
+    """Whether :func:`force_limit_torque` acts: a finite ``max_force`` and any of its gains."""
+    return sp.max_force < np.inf and sp.force_gain + sp.force_rate + sp.force_damping > 0.0
+
+
+@njit(cache=True, inline="always")
 def _avg_sigma(var, window):
     """The noise (N) of an exponential average over ``window`` samples of a white reading of
     variance ``var`` (N^2): ``sqrt(var / (2 window - 1))``."""
@@ -320,7 +326,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
     vmax = sp.transfer_speed
     robust = sp.robust
     safety = sp.max_force < np.inf
-    torque_layer = safety and sp.force_gain + sp.force_rate + sp.force_damping > 0.0  # force_limit_torque acts
+    torque_layer = torque_limit_on(sp)
     # the mapped leader's acceleration, rate limited when jerk_max is finite (Omni at a stop)
     if sp.jerk_max < np.inf:
         jd = sp.jerk_max * dt
