@@ -164,6 +164,47 @@ def test_sensor_bias_drift_and_taring():
     assert f[-1] == pytest.approx(fe2[-1] + 0.05 * (t[-1] - 5.0) + 0.1, abs=0.02)  # the drift since 5 s stays in it
 
 
+def test_the_tare_lag_per_unit_drift_rate_is_exact():
+    """Row 4 of the tare state is the offset's lag behind a drift of unit rate: on a noiseless
+    0.037 N/s ramp the tared reading equals 0.037 times it at every tick, whether the tare
+    tracks, pauses for the follower moving into its object, or pauses for a contact (random
+    stretches of each over 30 s)."""
+    rng = np.random.default_rng(5)
+    n = 30_000
+    sel = np.zeros(n)
+    xdf = np.zeros(n)
+    k = 500
+    while k < n:
+        m = int(rng.integers(50, 3000))
+        kind = rng.integers(0, 3)
+        if kind == 1:
+            xdf[k:k + m] = 0.002  # moving into its object: paused
+        elif kind == 2:
+            sel[k:k + m] = 1.0  # a contact: paused
+        k += m + int(rng.integers(50, 3000))
+    fe = np.zeros(n)
+    for mode in ("track", "start", "none"):
+        p = sensor_params(0.0, bias=0.4, drift=0.037, tare=mode, tare_tau=2.0, tare_still_speed=2e-4, dt=DT)
+        lag = np.zeros(n)
+        t = np.arange(n) * DT
+        s = sensor_state(3)
+        F_e = np.zeros(3)
+        F_em = np.zeros(3)
+        normal = np.array([1.0, 0.0, 0.0])
+        for i in range(n):
+            sensor_read(p, s.rng, s.spare, s.tare, F_e, F_em, t[i], np.array([sel[i], 0.0, 0.0]),
+                        np.array([xdf[i], 0.0, 0.0]), normal)
+            fe[i] = F_em[0]
+            lag[i] = s.tare[4, 0]
+        after = t >= 0.2
+        extra = 0.4 if mode == "none" else 0.0  # no taring: the bias stays in the reading
+        np.testing.assert_allclose(fe[after], extra + 0.037 * lag[after], rtol=0, atol=1e-9)
+        if mode == "track":
+            assert lag.max() > 3.0 and lag[-1] > 0.0  # it paused for long stretches
+        else:
+            assert lag[-1] == pytest.approx(t[-1] - (0.0995 if mode == "start" else 0.0), abs=1e-6)
+
+
 def test_sensor_bad_values_name_the_key():
     with pytest.raises(ValueError, match="sensor.tare"):
         sensor_params(0.0, tare="always")
@@ -976,6 +1017,26 @@ def test_a_drifted_entry_near_a_known_surface_is_let_go_in_time():
     for spec, i in (("envelope-interior-s3.toml", 41), ("envelope-interior-s2.toml", 24)):
         p = plan(ROOT / "sweeps" / spec)
         assert p.variants[i]["follower.compensator.enabled"]
+        m = compute_metrics(simulate(p.scenarios[i]))
+        assert m["healthy"], (spec, i, m["problems"])
+        assert m["false_contact_max_s"] < 0.3, (spec, i)
+
+
+def test_a_released_trusted_contact_is_judged_against_its_surface_less_the_untared_drift():
+    """envelope-interior-s3 variant 55 (7.7 kg without the follower's compensator, 265 N/m,
+    0.037 N/s of drift) and envelope-interior-s4 variant 52 (59 N/m, 0.040 N/s): the tare pauses
+    through the approach, so the reading at the onset held 0.15-0.28 N of drift, which the
+    estimate took for the surface (1 mm and 2.5 mm outside the object). After the pull-away the
+    release waited for the leader to pass that surface and then for the follower to be the
+    reading's worth outside it again: 0.323 s and 0.311 s with nothing touched. The drift's rate,
+    from the estimate's offset walk through the contact, times the tare's lag per unit rate at
+    the onset tells that drift: the surface lies that much over K^ deeper (0.209 s and 0.056 s,
+    measured)."""
+    from teleadapt.sweep import plan
+
+    for spec, i in (("envelope-interior-s3.toml", 55), ("envelope-interior-s4.toml", 52)):
+        p = plan(ROOT / "sweeps" / spec)
+        assert p.variants[i]["sensor.drift"] > 0.035
         m = compute_metrics(simulate(p.scenarios[i]))
         assert m["healthy"], (spec, i, m["problems"])
         assert m["false_contact_max_s"] < 0.3, (spec, i)

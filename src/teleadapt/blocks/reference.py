@@ -132,7 +132,7 @@ _RELEASE_SPEED_MIN_LEARN = 0.02
 _UPDATE_PUSH_SHARE = 0.35
 
 #: columns of the reference block's robust-rule state ``rob`` (ReferenceState)
-N_ROB = 27
+N_ROB = 29
 
 #: output ports, in the order of the signal bus
 OUTPUTS = ("X_r", "Xd_r", "Xdd_r", "X_adm", "sel", "K_hat", "B_hat", "xe_hat", "gate", "P_trace", "K_used", "B_used")
@@ -186,10 +186,11 @@ class ReferenceState(NamedTuple):
     # 1.0 while the approach limit holds the reference back because the follower ran ahead of it,
     # the probe's time since it started (s), time learning with the gate shut (s), its amplitude (m),
     # the re-touch prior (estimator.retouch_prior): 1.0 when held, K^ (N/m), B^ (N s/m), x^_e (m),
-    # the estimator's P_KK, P_KB, P_BB (normalised) and averaged squared residual (N^2) when last trusted]
+    # the estimator's P_KK, P_KB, P_BB (normalised) and averaged squared residual (N^2) when last trusted,
+    # the sensor tare's lag per unit drift rate at the estimator's reset (s), the reset's time (s)]
     rob: np.ndarray = np.zeros((3, N_ROB))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
-    tare: np.ndarray = np.zeros((4, 3))  # the sensor's tare (the loop passes the sensor's own)
+    tare: np.ndarray = np.zeros((5, 3))  # the sensor's tare (the loop passes the sensor's own)
 
 
 def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
@@ -197,13 +198,32 @@ def reference_state(rows: dict, *, est, est_out, adm, bw) -> ReferenceState:
     z = np.zeros
     return ReferenceState(**{k: rows[k] for k in OUTPUTS}, est=est, est_out=est_out, adm=adm, bw=bw, mode=z(3),
                           surf=z(3), trusted=z((3, 2)), pen=z(3), blend_active=z(3), blend_anchor=z(3), blend_t0=z(3),
-                          blend_T=z(3), pva=z(3), rob=z((3, N_ROB)), acc_f=z(3), tare=z((4, 3)))
+                          blend_T=z(3), pva=z(3), rob=z((3, N_ROB)), acc_f=z(3), tare=z((5, 3)))
 
 
 @njit(cache=True, inline="always")
 def torque_limit_on(sp):
     """Whether :func:`force_limit_torque` acts: a finite ``max_force`` and any of its gains."""
     return sp.max_force < np.inf and sp.force_gain + sp.force_rate + sp.force_damping > 0.0
+
+
+@njit(cache=True, inline="always")
+def _untared_drift(est_p, est, rob, a, n, t):
+    """The drift (N along the normal, >= 0) that the reading already held when the estimator
+    was reset: the rate at which its offset walked since (the sensor's drift, guard d) times the
+    tare's lag per unit drift rate then (seconds; it grows while the tare pauses, as it does while
+    the follower moves into its object, sensor module), at most what the slow average reads
+    beyond the walk.
+    The estimate takes it for the surface (``x^_e = x0 - c0 / K^``): ``d / K^`` outside it."""
+    walk = n * estimator_drift(est_p, est, a)
+    tc = t - rob[a, 28]
+    if not (walk > 0.0 and tc > 0.0 and rob[a, 27] > 0.0):
+        return 0.0
+    d = walk / tc * rob[a, 27]
+    f_r = rob[a, 11] - walk
+    if d > f_r:
+        d = f_r
+    return d if d > 0.0 else 0.0
 
 
 @njit(cache=True, inline="always")
@@ -360,6 +380,15 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             continue
         n = normal[a]
         state = int(mode[a])
+        # a trusted surface lies deeper by the drift the reading held at the reset, over K^: the
+        # estimate took that drift (the tare's lag, grown while it paused through the approach)
+        # for the surface (0.28 N on 265 N/m put it 1 mm out, and a released follower 0.9 mm off the
+        # object read as touching it for 0.32 s)
+        s_in = 0.0
+        d_pre = 0.0
+        if robust and state == ADMIT and trusted[a, 0] > 0.0:
+            d_pre = _untared_drift(est_p, est, rob, a, n, t)
+            s_in = d_pre / trusted[a, 0]
         if est_p.update_inside > 0.5:
             # guard (e) of the estimator: only in contact, with the follower at or inside the
             # surface: the last position that did not read as a touch (a 100 mm/s impact on
@@ -390,7 +419,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 else:
                     use = n * estimator_predict(est_p, est, a, X_f[a], Xd_f[a]) > 0.0
             if use and state == ADMIT and sp.release_pull and n * F_hf[a] < sp.leave_force and (
-                    n * (X_m[a] - surf[a]) < 0.0 or n * (X_m[a] - X_f[a]) < -sp.exit_margin):
+                    n * (X_m[a] - surf[a]) < s_in or n * (X_m[a] - X_f[a]) < -sp.exit_margin):
                 # the operator lets go of a trusted contact: what the follower reads on its way
                 # out is the release, with whatever the sensor drifted meanwhile (1 N after 13 s
                 # at 0.04 N/s: read as contact while the follower withdrew 16 mm, K^ 1165 -> 23 N/m)
@@ -404,7 +433,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
         estimator_outputs(est_p, est, a, est_out[a])
         gate = est_out[a, OUT_GATE] > 0.5
         fh_n = n * F_hf[a]
-        leader_pen = n * (X_m[a] - surf[a])
+        leader_pen = n * (X_m[a] - surf[a]) - s_in
         leader_lead = n * (X_m[a] - X_f[a])
         fm = n * F_em[a]
         thr = sp.enter_force
@@ -505,13 +534,15 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # (guard d; 0.17 N of it after a 15 s hold on 98 N/m held the state 0.35 s
                     # after the pull-away), at least its noise floor (noise_k of its sigma), not
                     # the entry threshold: enter_force / K^ is 3 mm on 98 N/m
-                    f_w = rob[a, 11] - n * estimator_drift(est_p, est, a)
+                    # (less the drift it held at the reset, which is no push either; the surface
+                    # then lies s_in deeper)
+                    f_w = rob[a, 11] - n * estimator_drift(est_p, est, a) - d_pre
                     f_n = sp.noise_k * _avg_sigma(rob[a, 1], 10.0 * sp.noise_window)
                     if not f_n > 0.0:
                         f_n = thr
                     if f_w < f_n:
                         f_w = f_n
-                    withdrawn = n * (X_f[a] - x_s) < -(f_w / k_s + _SURFACE_MARGIN * sp.exit_margin)
+                    withdrawn = n * (X_f[a] - x_s) - s_in < -(f_w / k_s + _SURFACE_MARGIN * sp.exit_margin)
                 # the follower and the mapped leader are exit_margin outside where the touch
                 # began and nothing is read: no contact, whatever the operator's force (under
                 # 0.3 N of noise on 50 N/m the estimate ran 30 mm out and an operator pressing
@@ -535,6 +566,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     if (withdrawn or advanced) and 0.5 * thr <= f_dec <= _RETARE_MAX:
                         # re-tare the sensor axis: what it reads is not a contact
                         tare[0, a] += n * f_dec
+                        tare[4, a] = 0.0
                         rob[a, 0] = 0.0
                         rob[a, 11] = 0.0
                 elif state == LEARN and gate and (est[a, EST_PRIOR_BAND] <= 0.0 or (
@@ -579,6 +611,8 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                                       rob[a, 24], rob[a, 25], rob[a, 26])
             else:
                 estimator_reset(est_p, est, a, X_f[a])
+            rob[a, 27] = tare[4, a]
+            rob[a, 28] = t
             estimator_outputs(est_p, est, a, est_out[a])
             surf[a] = X_f[a]  # contact point until an estimate is trusted
             pen[a] = 0.0
@@ -604,6 +638,8 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 pen[a] = 0.0
             rob[a, 19] = 0.0  # the estimate no longer fits: no prior for the next contact
             estimator_reset(est_p, est, a, X_f[a])
+            rob[a, 27] = tare[4, a]
+            rob[a, 28] = t
             estimator_outputs(est_p, est, a, est_out[a])
         elif ev == EV_TRUST:
             surf[a] = est_out[a, OUT_XE]

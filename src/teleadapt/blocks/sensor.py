@@ -22,9 +22,10 @@ name           unit   kind    meaning
 ``drift``      N/s    param   (3,) rate at which the offset grows (issue 12)
 ``tare_mode``  -      param   0 none, 1 tare once in free space at the start, 2 also track
                               the offset while the axis is free (see below)
-``tare``       N      state   (4, 3): tare offset, start sum, start count, averaged raw
-                              reading (the reference re-tares an axis it releases by
-                              position, :mod:`teleadapt.blocks.selection`)
+``tare``       N      state   (5, 3): tare offset, start sum, start count, averaged raw
+                              reading, the offset's lag per unit drift rate (s; the
+                              reference re-tares an axis it releases by position,
+                              :mod:`teleadapt.blocks.selection`, and zeroes that lag)
 =============  =====  ======  =======================================================
 
 Bias, drift and taring (issue 12). The raw reading is ``F_e + noise + bias + drift t``. The
@@ -37,6 +38,11 @@ contact registered, ``sel == 0``), where the follower does not move into its obj
 leave the band) stays within ``tare_band`` of zero: drift that grows while nothing is touched is taken out before it reads as a contact.
 A contact is a force that grows with the follower's motion into the object, or grows faster
 than the tracker: a drift of ``r`` N/s leaves a lag of ``r tare_tau`` (0.05 N/s, 2 s: 0.1 N).
+The fifth row is the offset's lag behind a drift of unit rate, in seconds: it grows by ``dt``
+each tick and, while the offset tracks, shrinks with it (``L <- (L + dt)(1 - dt / tare_tau)``;
+``(N - 1) dt / 2`` after the start window's ``N`` samples, ``t`` with no taring). A drift of
+``r`` N/s leaves exactly ``r L`` in the tared reading; the reference learns ``r`` from the
+estimate's offset walk through a contact (:mod:`teleadapt.blocks.reference`).
 
 Streams: the sensor's generator is seeded with ``seed_stream(seed, STREAM_SENSOR)``;
 other blocks that need random numbers take other stream numbers.
@@ -72,7 +78,7 @@ class SensorParams(NamedTuple):
 class SensorState(NamedTuple):
     rng: np.ndarray  # (4,) uint64
     spare: np.ndarray  # (2,) float64
-    tare: np.ndarray = np.zeros((4, 3))  # offset, start sum, start count, raw (per axis); replaced per run
+    tare: np.ndarray = np.zeros((5, 3))  # offset, start sum, start count, raw, lag per unit drift rate; replaced per run
 
 
 def _splitmix64(x: int) -> tuple[int, int]:
@@ -122,7 +128,7 @@ def sensor_params(noise_std: float = 0.0, *, bias=0.0, drift=0.0, tare: str = "n
 
 def sensor_state(seed: int) -> SensorState:
     """The sensor's generator for a run seeded with ``seed``."""
-    return SensorState(rng_state(seed_stream(seed, STREAM_SENSOR)), np.zeros(2), np.zeros((4, 3)))
+    return SensorState(rng_state(seed_stream(seed, STREAM_SENSOR)), np.zeros(2), np.zeros((5, 3)))
 
 
 @njit(cache=True)
@@ -197,9 +203,14 @@ def sensor_read(p, rng, spare, tare, F_e, F_em, t, sel, Xd_f, normal):
                 tare[1, i] += raw
                 tare[2, i] += 1.0
                 tare[0, i] = tare[1, i] / tare[2, i]
+                tare[4, i] = 0.5 * (tare[2, i] - 1.0) * p.dt
             elif mode == 2 and sel[i] == 0.0 and normal[i] * Xd_f[i] <= p.tare_still_speed \
                     and abs(tare[3, i] - tare[0, i]) < p.tare_band:
                 tare[0, i] += (raw - tare[0, i]) * (p.dt / p.tare_tau)
+                tare[4, i] = (tare[4, i] + p.dt) * (1.0 - p.dt / p.tare_tau)
+            else:
+                tare[4, i] += p.dt
             F_em[i] = raw - tare[0, i]
         else:
+            tare[4, i] = t  # no taring: all the drift since the start is in the reading
             F_em[i] = raw
