@@ -1040,3 +1040,20 @@ def test_a_released_trusted_contact_is_judged_against_its_surface_less_the_untar
         m = compute_metrics(simulate(p.scenarios[i]))
         assert m["healthy"], (spec, i, m["problems"])
         assert m["false_contact_max_s"] < 0.3, (spec, i)
+
+
+def test_a_follower_wandering_in_free_space_does_not_hold_the_tare_back():
+    """envelope-interior-s2 variants 33 and 50 (0.26-0.27 N of noise, 0.044-0.050 N/s of drift):
+    on object 2's axis, which the follower never touches, it wanders toward the object faster
+    than 0.2 mm/s about half the time; with the tracked tare paused for that (tare_still_speed
+    0.2 mm/s) its lag grew to 5 s of drift and noise entries held the contact state 0.303 s and
+    0.305 s. Pausing only above 0.5 mm/s (the default): 0.080 s and 0.142 s, measured."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s2.toml")
+    for i in (33, 50):
+        sc = p.scenarios[i]
+        assert sc.sensor.tare_still_speed == pytest.approx(5e-4)
+        m = compute_metrics(simulate(sc))
+        assert m["healthy"], (i, m["problems"])
+        assert m["false_contact_max_s"] < 0.3, i

@@ -270,7 +270,7 @@ class Sensor(_M):
     tare_time: float = Field(0.2, gt=0.0, le=100.0, description="averaging time of the start tare, s")
     tare_tau: float = Field(2.0, gt=0.0, le=1e4, description="time constant of the tracked tare, s")
     tare_band: float = Field(0.3, gt=0.0, le=100.0, description="the tracked tare follows only while the tared reading is within this of zero, N")
-    tare_still_speed: float = Field(2.0e-4, ge=0.0, le=10.0, description="the tracked tare pauses while the follower moves into its object faster than this, m/s (paper rule: 1e-3)")
+    tare_still_speed: float = Field(5.0e-4, ge=0.0, le=10.0, description="the tracked tare pauses while the follower moves into its object faster than this, m/s (paper rule: 1e-3)")
 
 
 class Estimator(_M):
