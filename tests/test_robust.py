@@ -763,7 +763,9 @@ def test_the_pull_away_of_a_drifted_hold_keeps_the_estimate():
     and those samples ran K^ from 568 to 363 N/m in 0.5 s; the contact push without the walk
     predicts none, and K^ holds while the follower withdraws (the run healthy). Since 2026-12-22
     the release at the trusted surface takes that walked drift out of the reading, and the
-    contact ends at 24.73 s, 0.5 mm out (0.43 mm past 24.75 s before)."""
+    contact ends at 24.73 s, 0.5 mm out (0.43 mm past 24.75 s before); since the offset walks
+    through held samples in admittance the walk holds more of the drift and it ends at 24.72 s,
+    0.43 mm out, the follower having withdrawn 0.39 mm in the window."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
@@ -774,7 +776,7 @@ def test_the_pull_away_of_a_drifted_hold_keeps_the_estimate():
     assert 24.6 < end < 24.75
     w = (t > 24.35) & (t < end)
     assert np.all(tr["sel"][w, 0] == 2) and tr["F_em"][w, 0].mean() > 0.2 and np.all(tr["F_e"][w, 0] == 0.0)
-    assert tr["X_f"][w, 0].max() - tr["X_f"][w, 0].min() > 4e-4  # the follower withdraws
+    assert tr["X_f"][w, 0].max() - tr["X_f"][w, 0].min() > 3.5e-4  # the follower withdraws
     assert np.ptp(tr["K_hat"][w, 0]) == 0.0
     assert compute_metrics(tr)["healthy"]
 
@@ -1057,3 +1059,17 @@ def test_a_follower_wandering_in_free_space_does_not_hold_the_tare_back():
         m = compute_metrics(simulate(sc))
         assert m["healthy"], (i, m["problems"])
         assert m["false_contact_max_s"] < 0.3, i
+
+
+def test_a_hold_in_admittance_walks_the_offset_in_time():
+    """envelope-interior-s6 variant 5 (978 N/m, 0.043 N/s of drift, a light push): in admittance
+    the operator pushes 0.05-0.1 N, under the estimator's usable push, and its samples are held
+    for 6 s while the reading drifts 0.26 N; when samples resumed, the first of them took K^ from
+    933 to 545 N/m (44 % off at the end). With the offset's random walk going on through the hold
+    the drift is the offset's: healthy, measured."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s6.toml")
+    m = compute_metrics(simulate(p.scenarios[5]))
+    assert m["healthy"], m["problems"]
+    assert all(abs(c["K_rel_error_end"]) < 0.1 for c in m["contacts"] if c["admittance"])

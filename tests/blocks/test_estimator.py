@@ -265,6 +265,24 @@ def test_a_held_sample_changes_only_the_frozen_count():
     np.testing.assert_array_equal(np.delete(st, 1, axis=0), np.delete(before, 1, axis=0))
 
 
+def test_a_held_sample_walks_the_offset_in_time():
+    """Guard (d) in time: a held sample with ``walk = q`` adds q to P_cc and nothing else; a
+    hold of n samples then leaves the offset as uncertain as n updates' walk would."""
+    p = wrls(forgetting=1.0, p0=1e8, offset_walk=(1e-3 / 0.3) ** 2)
+    st = estimator_state(p, x0=0.6)
+    for k in range(200):
+        estimator_step(p, st, 1, 0.601 + 1e-5 * k, 0.01, 5.0 + 0.01 * k)
+    before = st.copy()
+    for _ in range(1000):
+        E.estimator_hold(st, 1, p.offset_walk)
+    d = st[1] - before[1]
+    assert d[E.P + 8] == pytest.approx(1000 * p.offset_walk, rel=1e-4)  # a difference of two sums
+    d[E.P + 8] = 0.0
+    d[E.FROZEN] = 0.0
+    d[E.FROZEN_RUN] = 0.0
+    np.testing.assert_array_equal(d, 0.0)
+
+
 # ---------------------------------------------------------------------------------------
 # (2) synthetic contacts with the paper's objects, default parameters
 # ---------------------------------------------------------------------------------------

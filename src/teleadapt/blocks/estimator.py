@@ -51,7 +51,12 @@ Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
     (sensor drift, 0.05 N/s in issue 12) then moves ``c`` and not ``K^``: with exponential
     forgetting the hold's constant regressor forgot what the push had taught about ``K``,
     and 0.7 N of drift over 14 s took ``K^`` from 500 to 144 N/m. ``q = (dt / T_c)^2``
-    gives ``c`` a memory of about ``T_c``. With ``lambda = 1`` the prior ``P(0)`` never fades:
+    gives ``c`` a memory of about ``T_c``. In admittance the walk goes on in time: a sample the
+    reference holds there (guard e) adds ``q`` as well (:func:`estimator_hold`), so that the
+    drift of a hold without usable samples is the offset's when samples resume, not ``K``'s
+    (while learning it does not: the gate, which reads ``P``, then stayed shut for whole
+    contacts, docs/robustness.md).
+    With ``lambda = 1`` the prior ``P(0)`` never fades:
     it must be uninformative (the robust rule's ``p0 = 1e8``). The walk is then read as the
     sensor's drift, not as the object moving: a fourth parameter ``c0``, the offset at the reset,
     has no regressor of its own and does not walk (``C0`` and its covariances ``PC``, the same
@@ -702,8 +707,8 @@ def estimator_k_rel_std(p, state, axis):
 
 
 @njit(cache=True)
-def estimator_hold(state, axis):
-    """A sample that is not used (guard e): theta and P held, counted as frozen.
+def estimator_hold(state, axis, walk=0.0):
+    """A sample that is not used (guard e): theta held, counted as frozen.
 
     Parameters
     ----------
@@ -711,9 +716,16 @@ def estimator_hold(state, axis):
         Updated in place.
     axis : int
         0, 1 or 2.
+    walk : float
+        Added to ``P_cc``: the offset's random walk (guard d) goes on in time while no sample
+        is used (the reference passes ``offset_walk`` in admittance, 0 otherwise). Without it a
+        6 s hold under 0.043 N/s of drift left the offset 0.26 N behind, and the first samples
+        after it took K^ from 933 to 545 N/m on 978 N/m.
     """
     state[axis, FROZEN] = 1.0
     state[axis, FROZEN_RUN] += 1.0
+    if walk > 0.0:
+        state[axis, P + 8] += walk
 
 
 @njit(cache=True)

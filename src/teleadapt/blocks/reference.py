@@ -427,7 +427,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             if use:
                 estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
             else:
-                estimator_hold(est, a)
+                estimator_hold(est, a, est_p.offset_walk if robust and state == ADMIT else 0.0)
         else:
             estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
         estimator_outputs(est_p, est, a, est_out[a])
