@@ -1073,3 +1073,43 @@ def test_a_hold_in_admittance_walks_the_offset_in_time():
     m = compute_metrics(simulate(p.scenarios[5]))
     assert m["healthy"], m["problems"]
     assert all(abs(c["K_rel_error_end"]) < 0.1 for c in m["contacts"] if c["admittance"])
+
+
+def test_a_noise_fit_estimate_does_not_refuse_every_later_sample():
+    """envelope-interior-s4 variant 16 (396 N/m, 8.9 kg with the follower's compensator, 0.19 N
+    of noise, 0.032 N/s of drift): on a soft object the onset lies inside it, and ten updates
+    fitted to noise there put K^ at 8 963 N/m with its surface 0.86 mm deep. Guard (e)'s
+    predicted-push test then refused every sample wherever the follower pressed less deep: the
+    estimate locked itself. The test now waits for K^ known to within half, and the two long
+    contacts learn K: 334 and 368 N/m at their ends (measured). Their gate still stays shut:
+    the operator pushes at most 0.10 N (docs/robustness.md, "A self-locking estimate")."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s4.toml")
+    v = p.variants[16]
+    assert v["follower.compensator.enabled"] and 300 < v["objects.0.stiffness"] < 500
+    m = compute_metrics(simulate(p.scenarios[16]))
+    long = [c for c in m["contacts"] if c["duration_s"] > 4.0]
+    assert len(long) == 2, m["contacts"]
+    assert all(abs(c["K_hat_end"] / c["K_true"] - 1.0) < 0.2 for c in long), long
+
+
+def test_a_release_from_admittance_re_tares_the_drift_its_estimate_holds():
+    """envelope-interior-s4 variant 24 (0.29 N of noise, 0.042 N/s of drift, 8.4 kg, 1199 N/m):
+    the third contact held 5.8 s and its reading 0.245 N of drift. It is let go with the
+    10-sample average near half the entry threshold, so the average's noise decided whether that
+    drift was re-tared: carried into free space, with the tare paused by the follower's 0.3 m/s
+    move away, it entered a contact 63 mm off the object at 24.68 s. The release now re-tares the
+    drift the estimate holds (the onset's untared drift and the offset's walk): the free-space
+    reading after it is centred and no contact follows (measured)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s4.toml")
+    assert p.variants[24]["sensor.drift"] > 0.04
+    tr = simulate(p.scenarios[24])
+    t = tr.t
+    after = (t > 24.3) & (t < 24.65)
+    assert tr["sel"][after, 0].max() == 0 and tr["X_f"][after, 0].max() < 0.598  # free, off the object
+    assert abs(tr["F_em"][after, 0].mean()) < 0.1
+    m = compute_metrics(tr)
+    assert len(m["contacts"]) == 3 and m["healthy"], m["problems"]

@@ -402,14 +402,18 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             if informed and n * est_out[a, OUT_XE] < x_in:
                 x_in = n * est_out[a, OUT_XE]
             use = state != 0 and n * X_f[a] >= x_in
-            if use and informed:
+            if use and informed and not (robust and estimator_k_rel_std(est_p, est, a) >= _PROBE_K_REL):
                 # the object pushes and cannot pull: where the estimate predicts no push (the
                 # follower leaves faster than the damper lets the surface follow, f = 0) the
                 # linear law does not hold either (without this test object 1's first touch, whose
                 # damper lets go, left K^ at 498 N/m and B^ at 9.4 N s/m). Under the robust rule
                 # at least 0.35 of the entry threshold: below it the sensor cannot tell a touch from
                 # its residual bias (a follower hovering at the surface read 0.15 N of bias
-                # there, and those samples ran K^ from 684 to 10 N/m in 0.5 s)
+                # there, and those samples ran K^ from 684 to 10 N/m in 0.5 s). Not while K^ is
+                # known to no better than half (the probe's test): ten updates fitted to noise
+                # put the surface 0.86 mm inside a 396 N/m object at 8 963 N/m, predicted no push
+                # wherever the follower pressed less deep, and so refused every later sample
+                # (the estimate locked itself, the gate never opened; envelope-interior-s4's 16)
                 if robust:
                     # the contact's push, without the drift the offset walked since the onset: a
                     # follower leaving the surface still reads that drift (0.35 N after 5 s at
@@ -563,9 +567,18 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     new = 0
                     ev = EV_EXIT
                     rob[a, 3] = 0.0
-                    if (withdrawn or advanced) and 0.5 * thr <= f_dec <= _RETARE_MAX:
+                    f_rt = f_dec if (withdrawn or advanced) else 0.0
+                    if state == ADMIT and f_rt < 0.5 * thr:
+                        # the drift the reading holds by the estimate: what the tare missed at the
+                        # onset and what the offset walked since. The 10-sample average alone is a
+                        # coin toss under noise: 0.245 N of drift (5.8 s at 0.042 N/s) was re-tared
+                        # or carried into free space by 20 ms of timing, and carried, with the
+                        # tare paused by a 0.3 m/s move, it entered a contact 63 mm off the object
+                        # (envelope-interior-s4's 24)
+                        f_rt = n * estimator_drift(est_p, est, a) + _untared_drift(est_p, est, rob, a, n, t)
+                    if 0.5 * thr <= f_rt <= _RETARE_MAX:
                         # re-tare the sensor axis: what it reads is not a contact
-                        tare[0, a] += n * f_dec
+                        tare[0, a] += n * f_rt
                         tare[4, a] = 0.0
                         rob[a, 0] = 0.0
                         rob[a, 11] = 0.0
