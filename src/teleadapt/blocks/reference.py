@@ -108,8 +108,9 @@ _FORCE_LIMIT_SHARE = 0.90
 _WITHDRAW_K_REL = 0.25
 
 #: the learning phase's probe: it starts once the relative standard error of K^ is under this
-#: (its amplitude is set from K^), its amplitude rises with this time constant (s), and its
-#: crest stays under this share of the force limit
+#: (its amplitude is set from K^; guard (e)'s predicted-push test waits for the same), its
+#: amplitude rises with this time constant (s), and its crest stays under this share of the
+#: force limit
 _PROBE_K_REL = 0.5
 _PROBE_RISE = 0.2
 _PROBE_LIMIT_SHARE = 0.8
