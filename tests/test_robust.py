@@ -739,12 +739,16 @@ def test_a_distrusted_estimate_learns_again():
     compensator and a 0.01 N/s drift, 151 N/m): its second contact is distrusted at 20.71 s
     (K^ 136 -> 0), the reference 1.06 mm outside the onset point, where the limiter's floor on
     the learning phase's penetration jumped it in until learning started where the reference is;
-    the contact ends 0.1 % off (measured)."""
+    the contact ends 0.1 % off (measured). Since the estimate holds the drift rate
+    (``estimator.drift_rate_std``, 2026-12-22 afternoon) its gate no longer closes there (both contacts
+    end within 1e-5 of K): the path is taken with the rate off, at 20.94 s."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior-s2.toml")
     assert p.variants[34]["follower.compensator.enabled"]
-    tr = simulate(p.scenarios[34])
+    m0 = compute_metrics(simulate(p.scenarios[34]))
+    assert m0["healthy"] and all(c["admittance"] and c["K_rel_error_end"] < 1e-3 for c in m0["contacts"])
+    tr = simulate(p.scenarios[34].override({"estimator": {"drift_rate_std": 0.0}}))
     sel = tr["sel"][:, 0]
     k = np.flatnonzero((sel[1:] == 1) & (sel[:-1] == 2)) + 1  # admittance -> learning
     assert len(k) == 1 and tr["gate"][k[0], 0] == 0.0
@@ -765,7 +769,8 @@ def test_the_pull_away_of_a_drifted_hold_keeps_the_estimate():
     the release at the trusted surface takes that walked drift out of the reading, and the
     contact ends at 24.73 s, 0.5 mm out (0.43 mm past 24.75 s before); since the offset walks
     through held samples in admittance the walk holds more of the drift and it ends at 24.72 s,
-    0.43 mm out, the follower having withdrawn 0.39 mm in the window."""
+    0.43 mm out, the follower having withdrawn 0.39 mm in the window; with the drift rate in the
+    estimate (2026-12-22 afternoon) at 24.713 s, 0.25 mm out, withdrawn 0.32 mm."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior.toml")
@@ -776,7 +781,7 @@ def test_the_pull_away_of_a_drifted_hold_keeps_the_estimate():
     assert 24.6 < end < 24.75
     w = (t > 24.35) & (t < end)
     assert np.all(tr["sel"][w, 0] == 2) and tr["F_em"][w, 0].mean() > 0.2 and np.all(tr["F_e"][w, 0] == 0.0)
-    assert tr["X_f"][w, 0].max() - tr["X_f"][w, 0].min() > 3.5e-4  # the follower withdraws
+    assert tr["X_f"][w, 0].max() - tr["X_f"][w, 0].min() > 3e-4  # the follower withdraws
     assert np.ptp(tr["K_hat"][w, 0]) == 0.0
     assert compute_metrics(tr)["healthy"]
 
@@ -1081,17 +1086,19 @@ def test_a_noise_fit_estimate_does_not_refuse_every_later_sample():
     fitted to noise there put K^ at 8 963 N/m with its surface 0.86 mm deep. Guard (e)'s
     predicted-push test then refused every sample wherever the follower pressed less deep: the
     estimate locked itself. The test now waits for K^ known to within half, and the two long
-    contacts learn K: 334 and 368 N/m at their ends (measured). Their gate still stays shut:
-    the operator pushes at most 0.10 N (docs/robustness.md, "A self-locking estimate")."""
+    contacts learn K: 334 and 368 N/m at their ends (measured). Their gate still stayed shut:
+    the operator pushes at most 0.10 N (docs/robustness.md, "A self-locking estimate"). Since an
+    operator who runs the mapped leader ahead counts as pushing (2026-12-22 afternoon) the first
+    contact (13 s) and the last (2.5 s) are handed to the admittance, K^ 393.5 and 392.9 N/m."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior-s4.toml")
     v = p.variants[16]
     assert v["follower.compensator.enabled"] and 300 < v["objects.0.stiffness"] < 500
     m = compute_metrics(simulate(p.scenarios[16]))
-    long = [c for c in m["contacts"] if c["duration_s"] > 4.0]
-    assert len(long) == 2, m["contacts"]
-    assert all(abs(c["K_hat_end"] / c["K_true"] - 1.0) < 0.2 for c in long), long
+    long = [c for c in m["contacts"] if c["duration_s"] > 2.0]
+    assert len(long) == 2 and long[0]["duration_s"] > 10.0, m["contacts"]
+    assert all(c["admittance"] and abs(c["K_hat_end"] / c["K_true"] - 1.0) < 0.02 for c in long), long
 
 
 def test_a_release_from_admittance_re_tares_the_drift_its_estimate_holds():
@@ -1113,3 +1120,64 @@ def test_a_release_from_admittance_re_tares_the_drift_its_estimate_holds():
     assert abs(tr["F_em"][after, 0].mean()) < 0.1
     m = compute_metrics(tr)
     assert len(m["contacts"]) == 3 and m["healthy"], m["problems"]
+
+
+def test_a_steady_approach_under_drift_does_not_read_as_stiffness():
+    """envelope-interior-s4 variant 7 (54 N/m, 0.048 N/s of drift, 0.05 N of noise, 4.7 kg with both
+    compensators, a 0.5 N push): the follower presses at about 1.7 mm/s for 2.5 s and then holds,
+    and the reading's drift over the approach is indistinguishable from stiffness, K^ + r / v: the
+    first contact ended at K^ 69 N/m (27.8 % off; 78 N/m through its hold). With the drift rate as
+    a parameter of the estimate (guard f, ``estimator.drift_rate_std``) the hold tells the rate and,
+    through the approach's covariance of K with it, K: both contacts within 3 % (measured 1.9 %
+    and 0.3 %)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s4.toml")
+    v = p.variants[7]
+    assert v["sensor.drift"] > 0.045 and v["objects.0.stiffness"] < 60
+    m = compute_metrics(simulate(p.scenarios[7]))
+    assert m["healthy"], m["problems"]
+    assert len(m["contacts"]) == 2
+    assert all(c["admittance"] and abs(c["K_rel_error_end"]) < 0.03 for c in m["contacts"]), m["contacts"]
+    off = simulate(p.scenarios[7].override({"estimator": {"drift_rate_std": 0.0}}))
+    assert compute_metrics(off)["contacts"][0]["K_rel_error_end"] > 0.2  # measured: 27.8 %
+
+
+def test_an_operator_who_pushes_by_position_is_not_let_go():
+    """envelope-interior-s3 variant 20 (88 N/m, 0.18 N of noise, without the leader's
+    compensator, a 5 N push): the operator model pushes what it feels, so the hand's force stays
+    at 0.01-0.1 N while it runs the mapped leader 15 mm into the object. The learning phase took
+    that hand force for a release and held the follower at the onset point for the whole contact
+    (11 s), unexcited, its estimate a noise fit of 29 514 N/m. A mapped leader that advances
+    ``exit_margin`` or more ahead of the follower is now an operator who pushes on (and the probe
+    runs for it): the contact is handed to the admittance, K^ within 10 % (measured)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s3.toml")
+    v = p.variants[20]
+    assert v["operator.actions.2.profile"][0][1] == 5.0 and v["objects.0.stiffness"] < 100
+    tr = simulate(p.scenarios[20])
+    m = compute_metrics(tr)
+    assert m["healthy"], m["problems"]
+    first = m["contacts"][0]
+    assert first["duration_s"] > 10 and first["admittance"], first
+    assert abs(first["K_rel_error_end"]) < 0.1, first
+    t = tr.t
+    during = (t > 6.0) & (t < 10.0)
+    assert (tr["X_m"][during, 0] - tr["X_f"][during, 0]).max() > 0.005  # the leader ran ahead
+
+
+def test_learning_regulates_the_reading_less_its_estimated_drift():
+    """envelope-interior-s6 variant 42 (268 N/m, 0.05 N/s of drift, 9.2 kg with the follower's
+    compensator, 0.6 mm/s): with the operator pushing by position the second contact is not let
+    go, and the learning phase, which regulates the reading to the entry threshold, saw 0.35-0.9 N
+    of drift rise while the follower held still 0.19 N into the object: it kept the follower at
+    the onset point for 9 s and K^ ended at 8.9 N/m. It now regulates the reading less the drift
+    the estimate's offset took since the onset: healthy (measured)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s6.toml")
+    assert p.variants[42]["sensor.drift"] > 0.045
+    m = compute_metrics(simulate(p.scenarios[42]))
+    assert m["healthy"], m["problems"]
+    assert all(abs(c["K_rel_error_end"]) < 0.1 for c in m["contacts"] if c["admittance"])

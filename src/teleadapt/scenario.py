@@ -282,6 +282,7 @@ class Estimator(_M):
     velocity_scale: float = Field(0.1, gt=0.0, le=100.0, description="regressor scale of the velocity, m/s")
     force_threshold: float = Field(0.0, ge=0.0, le=100.0, description="freeze below this |force|, N (paper rule: 0.2; the robust rule chooses samples by position instead, update_inside)")
     offset_memory: float = Field(0.3, ge=0.0, le=1e4, description="the offset of the force model as a random walk with about this memory, s: a drifting force reading moves the offset, not K^ (0: off, the paper rule)")
+    drift_rate_std: float = Field(0.05, ge=0.0, le=1e3, description="with offset_memory, the offset's drift rate as a fourth parameter of the force model, constant through a contact (its regressor the time since the onset), with this prior standard deviation, N/s (issue 12's largest drift): a reading that drifts while the follower advances at a steady speed no longer reads as stiffness (0.048 N/s at 1.7 mm/s took K^ 45 % over 54 N/m); 0: off, the random walk alone (the paper rule, and the robust rule before this change)")
     update_inside: bool = Field(True, description="update only while the axis is in contact, the follower at or inside the surface (its last position before the force read as a touch, or the estimated surface once 10 updates ran) and the estimate predicting a push there; off, the paper rule: every sample with |force| >= force_threshold")
     retouch_prior: bool = Field(True, description="a contact that begins within selection.exit_margin of the surface the last trusted estimate put on its axis starts from that estimate (K^, B^ and their covariance, at least gate_max_k_std uncertain; the offset learnt afresh); its gate opens once the new samples agree, and the learning phase hands it on while the operator pushes (or advances: without the force safety layer only with no release back-off left), once the reading is within the entry threshold of the push or gate_relax_after has passed; K^ leaving three of the prior's standard errors (10 % once trusted) refutes it; a distrusted estimate is dropped (off, the paper rule: every contact learns from theta(0))")
     p_max: float = Field(1.0, gt=0.0, description="covariance trace bound (paper rule: 10)")
@@ -446,7 +447,7 @@ class Guard(_M):
 #: issue 12 made the robust rule the default (docs/deviations.md, "Contact rule")
 PAPER_CONTACT_RULE: dict[str, dict] = {
     "sensor": {"tare": "none", "tare_still_speed": 1.0e-3},
-    "estimator": {"forgetting": 0.90, "p0": 1.0e4, "force_threshold": 0.2, "offset_memory": 0.0, "update_inside": False, "retouch_prior": False, "p_max": 10.0, "gate_max_residual": 0.02, "gate_close_residual": 0.1, "gate_relaxed_k_std": 0.0,
+    "estimator": {"forgetting": 0.90, "p0": 1.0e4, "force_threshold": 0.2, "offset_memory": 0.0, "drift_rate_std": 0.0, "update_inside": False, "retouch_prior": False, "p_max": 10.0, "gate_max_residual": 0.02, "gate_close_residual": 0.1, "gate_relaxed_k_std": 0.0,
                   "gate_min_force_range": 0.0, "residual_force_floor": 1.0},
     "selection": {"debounce": 1, "noise_k": 0.0, "noise_window": 1.0, "press_entry": False, "release_pull": False,
                   "probe_noise_k": 0.0},

@@ -165,7 +165,9 @@ def build(sc: Scenario) -> Built:
                gate_min_force_range=e.gate_min_force_range,
                offset_walk=(sc.dt / e.offset_memory) ** 2 if e.offset_memory > 0 else 0.0,
                update_inside=e.update_inside, retouch_prior=e.retouch_prior,
-               gate_relax_ramp_updates=round(e.gate_relax_ramp / sc.dt))
+               gate_relax_ramp_updates=round(e.gate_relax_ramp / sc.dt),
+               drift_dt=sc.dt if e.drift_rate_std > 0 and e.offset_memory > 0 else 0.0,
+               drift_std=e.drift_rate_std)
     with blas_one_thread():  # OpenBLAS threads hang in expm's solve (teleadapt._threads)
         bw = butterworth(sc.filter.order, sc.filter.cutoff_hz, dt, method=sc.filter.method)
     lim = limiter(sc.limiter.x_max, sc.limiter.v_max)

@@ -244,6 +244,69 @@ def test_a_drifting_reading_in_a_steady_hold_moves_the_offset_not_k():
     assert rw[-1, 8] == pytest.approx(n * 0.05 * 14.0, abs=0.1)  # c took the 0.7 N of drift (1 s lag: 0.05 N)
 
 
+@pytest.mark.parametrize("N", [1, 4, 300])
+def test_drift_rate_equals_least_squares_with_a_time_column(N):
+    """Guard (f) with lambda = 1 and no walk is plain least squares on [x, x', 1, t]: t the time
+    since the reset (dt at the first update), the drift rate r its parameter, every one of the
+    four under the prior P(0) = p0 I; holds between the updates advance t and change nothing else."""
+    rng = np.random.default_rng(5 + N)
+    p0 = 1e4
+    p = wrls(forgetting=1.0, p0=p0, position_scale=1.0, velocity_scale=1.0, drift_dt=DT, **GUARDS_OFF)
+    st = estimator_state(p, x0=0.0)
+    gaps = rng.integers(0, 3, N)  # held samples before each update
+    tau = (np.cumsum(gaps) + np.arange(1, N + 1)) * DT
+    x, xd = rng.standard_normal(N), rng.standard_normal(N)
+    f = 3.0 * x - 1.5 * xd + 0.7 + 40.0 * tau + 0.3 * rng.standard_normal(N)
+    for k in range(N):
+        for _ in range(gaps[k]):
+            E.estimator_hold(st, 0, 0.0, p.drift_dt)
+        estimator_step(p, st, 0, x[k], xd[k], f[k])
+    phi = np.column_stack([x, xd, np.ones(N), tau])
+    H = phi.T @ phi + np.eye(4) / p0
+    theta = np.linalg.solve(H, phi.T @ f)
+    Pb = np.linalg.inv(H)
+    got = np.r_[st[0, E.THETA:E.THETA + 3], st[0, E.THETA_R]]
+    np.testing.assert_allclose(got, theta, rtol=1e-7, atol=1e-8)
+    np.testing.assert_allclose(st[0, E.P:E.P + 9].reshape(3, 3), Pb[:3, :3], rtol=1e-6, atol=1e-9 * p0)
+    np.testing.assert_allclose(st[0, E.PR:E.PR + 4], Pb[3], rtol=1e-6, atol=1e-9 * p0)
+    assert st[0, E.TAU] == pytest.approx(tau[-1], abs=1e-12)
+    # the prediction and the drift since the reset carry r on in time
+    assert E.estimator_predict(p, st, 0, 0.1, 0.2) == pytest.approx(theta.dot([0.1, 0.2, 1.0, tau[-1]]), rel=1e-7)
+    assert E.estimator_drift(wrls(forgetting=1.0, offset_walk=1e-9, drift_dt=DT), st, 0) == pytest.approx(
+        theta[2] + theta[3] * tau[-1] - st[0, E.C0], rel=1e-9)
+
+
+def test_a_steady_approach_under_drift_reads_as_stiffness_without_the_drift_rate():
+    """envelope-interior-s4 variant 7's first contact, on its own: a 54 N/m object pressed at a
+    steady 1.7 mm/s for 2.5 s and then held 10 s while the reading drifts 0.048 N/s (issue 12's
+    largest drift) under 0.05 N of noise. With the offset a random walk alone (guard d) the drift
+    of the approach is indistinguishable from stiffness, K^ + r / v, and the hold, with the
+    follower still, cannot mend it: measured 81.6 N/m, K + r / v = 82.2. With the drift rate as a
+    parameter (guard f) the hold tells the rate, and through the approach's covariance of K with r
+    the rate tells K: measured 53.2 N/m. A prior on the rate (the state's DRIFT_P0, which a reset
+    keeps) narrows it: at a variance of zero the rate stays 0 and K^ is the walk's."""
+    K, B, xe, n = 54.0, 10.0, 0.60, 1.0
+    t = np.arange(int(12.5 / DT)) * DT
+    v = np.where(t < 2.5, 1.7e-3, 0.0)
+    d = np.minimum(t, 2.5) * 1.7e-3
+    x, xd, f = contact(K, B, xe, n, d, v)
+    rng = np.random.default_rng(3)
+    f = f + 0.048 * t + 0.05 * rng.standard_normal(t.size)
+    base = dict(forgetting=1.0, p0=1e8, p_max=1.0, force_threshold=0.0, auto_reset_after=np.inf,
+                offset_walk=(DT / 0.3) ** 2)
+    walk = estimate(wrls(**base), x, xd, f, st=estimator_state(wrls(**base), x0=xe))
+    pr = wrls(drift_dt=DT, **base)
+    rate = estimate(pr, x, xd, f, st=estimator_state(pr, x0=xe))
+    assert walk[-1, OUT_K] == pytest.approx(K + 0.048 / 1.7e-3, rel=0.03)
+    assert abs(rate[-1, OUT_K] / K - 1) < 0.03
+    st = estimator_state(pr, x0=xe)
+    st[0, E.DRIFT_P0] = 1e-300  # a prior that knows the rate is 0
+    estimator_reset(pr, st, 0, xe)
+    assert st[0, E.PR + 3] == 1e-300 and st[0, E.DRIFT_P0] == 1e-300
+    none = estimate(pr, x, xd, f, st=st)
+    assert none[-1, OUT_K] == pytest.approx(walk[-1, OUT_K], rel=1e-3)
+
+
 def test_the_prediction_is_the_a_priori_residuals_model():
     p = wrls()
     st = estimator_state(p, x0=0.6)

@@ -79,6 +79,16 @@ Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
     does not select the samples (a force threshold keeps the samples whose noise is
     positive near the surface, and biases ``K^`` low). With it the robust rule sets
     ``force_threshold = 0``. Held samples go through :func:`estimator_hold`.
+(f) *drift rate* (``drift_dt > 0``, with guard d): the offset's drift rate ``r`` (N/s) is a
+    fifth parameter, regressor ``tau`` the time since the reset (``TAU``, advanced by
+    ``drift_dt`` at every update, frozen sample and hold): ``f = phi^T theta + r tau``. A steady
+    approach makes the penetration a ramp in time, indistinguishable from a drifting reading:
+    with the walk alone ``K^ -> K + r / v`` (81.6 N/m on 54 N/m at 1.7 mm/s and 0.048 N/s); a
+    hold then tells ``r``, and the covariance of ``K`` with ``r`` built during the approach mends
+    ``K^``. ``r``'s prior variance is the column ``DRIFT_P0`` (set by the caller, kept by a reset;
+    0: ``p0``). :func:`estimator_drift` includes ``r tau``; the contact prediction and ``x_e`` do
+    not. ``theta``/``P`` of the 3-parameter filter are the marginals of the joint one (``PR``,
+    ``PC_R``: ``r``'s covariances).
 
 Confidence gate (column ``GATE``, output ``OUT_GATE``): the estimate may be handed to the
 admittance model only when, since the last reset, *all* of
@@ -177,7 +187,12 @@ C0 = 24  # the offset at the reset, smoothed by every later update (guard d's fi
 PC = 25  # 4 columns: covariance of C0 with [K l, B v, c] and its variance, normalised
 PRIOR_K = 29  # the earlier contact's K^ a reset started from (estimator_reset_prior), N/m
 PRIOR_BAND = 30  # how far K^ may move from it before the prior counts as refuted, N/m (0: no prior)
-N_STATE = 31
+THETA_R = 31  # the offset's drift rate r (guard f), N/s
+PR = 32  # 4 columns: covariance of r with [K l, B v, c] and its variance, normalised
+PC_R = 36  # covariance of C0 with r
+TAU = 37  # time since the reset (the drift's regressor), s
+DRIFT_P0 = 38  # the drift rate's prior variance, normalised (0: p0); set by the caller, kept by a reset
+N_STATE = 39
 
 #: once the gate has opened on a prior, K^ may move this share of it before the prior counts
 #: as refuted (issue 12's tolerance on K^)
@@ -267,6 +282,8 @@ class WRLSParams(NamedTuple):
     update_inside: float = 0.0  # 1.0: the caller updates only in contact, inside the surface (reference.py)
     retouch_prior: float = 0.0  # 1.0: the caller starts a re-touch from the last trusted estimate (reference.py)
     gate_relax_ramp_updates: float = 0.0  # updates over which the limit rises to gate_relaxed_k_std (0: a step)
+    drift_dt: float = 0.0  # guard f: the sample period, s, with which the time since the reset is the drift's regressor (0: off)
+    drift_std: float = 0.0  # guard f: the drift rate's prior standard deviation, N/s (the caller scales it, DRIFT_P0)
 
 
 def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
@@ -279,7 +296,8 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
          auto_reset_after: float = 100.0, gate_min_force_range: float = 0.0,
          gate_relaxed_k_std: float = 0.0, gate_relax_updates: float = 0.0,
          offset_walk: float = 0.0, update_inside: bool = False,
-         retouch_prior: bool = False, gate_relax_ramp_updates: float = 0.0) -> WRLSParams:
+         retouch_prior: bool = False, gate_relax_ramp_updates: float = 0.0,
+         drift_dt: float = 0.0, drift_std: float = 0.0) -> WRLSParams:
     """Parameters of the WRLS estimator of eq. 42-48 with its guards and gate.
 
     Defaults: the paper's ``P(0) = 10000 I``, ``theta(0) = 0``, ``lambda = 0.90`` (sec. 5);
@@ -338,6 +356,12 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
     update_inside : bool
         Tells the caller (the reference block) to update only while the axis is in
         contact and the follower is at or inside the contact surface (guard e).
+    drift_dt : float
+        The sample period, s, ``>= 0`` (guard f): the offset's drift rate ``r`` is a fourth
+        parameter with the time since the reset as its regressor. 0: off.
+    drift_std : float
+        The drift rate's prior standard deviation, N/s, ``>= 0``: the caller turns it into the
+        prior variance ``DRIFT_P0`` of the state (normalised by its noise estimate); 0 there: ``p0``.
 
     Returns
     -------
@@ -388,7 +412,9 @@ def wrls(*, forgetting: float = 0.90, p0: float = 1.0e4, k_prior: float = 0.0,
                       update_inside=1.0 if update_inside else 0.0,
                       retouch_prior=1.0 if retouch_prior else 0.0,
                       gate_relax_ramp_updates=checked_float("gate_relax_ramp_updates", gate_relax_ramp_updates,
-                                                            0.0, 1e12))
+                                                            0.0, 1e12),
+                      drift_dt=checked_float("drift_dt", drift_dt, 0.0, 1.0, unit="s"),
+                      drift_std=checked_float("drift_std", drift_std, 0.0, 1e6, unit="N/s"))
 
 
 def estimator_state(p: WRLSParams, x0=None) -> np.ndarray:
@@ -458,6 +484,16 @@ def estimator_reset(p, state, axis, x0):
     row[PC + 3] = p.p0
     row[PRIOR_K] = 0.0
     row[PRIOR_BAND] = 0.0
+    row[THETA_R] = 0.0  # guard f: no drift known, uninformed
+    row[PR + 0] = 0.0
+    row[PR + 1] = 0.0
+    row[PR + 2] = 0.0
+    if p.drift_dt > 0.0:
+        row[PR + 3] = row[DRIFT_P0] if row[DRIFT_P0] > 0.0 else p.p0
+    else:
+        row[PR + 3] = 0.0
+    row[PC_R] = 0.0
+    row[TAU] = 0.0
 
 
 @njit(cache=True)
@@ -547,6 +583,7 @@ def estimator_step(p, state, axis, x, xdot, f):
         # guard (a): unexcited (or an invalid sample): hold everything
         row[FROZEN] = 1.0
         row[FROZEN_RUN] += 1.0
+        row[TAU] += p.drift_dt
         return row[GATE]
     if row[FROZEN_RUN] >= p.auto_reset_after:  # guard (c), automatic: contact onset
         estimator_reset(p, state, axis, x)
@@ -562,15 +599,37 @@ def estimator_step(p, state, axis, x, xdot, f):
     p11 = row[P + 4]
     p12 = row[P + 5]
     p22 = row[P + 8]
-    # P phi (P symmetric)
-    g0 = p00 * f0 + p01 * f1 + p02 * f2
-    g1 = p01 * f0 + p11 * f1 + p12 * f2
-    g2 = p02 * f0 + p12 * f1 + p22 * f2
-    den = lam + f0 * g0 + f1 * g1 + f2 * g2
+    drift = p.drift_dt > 0.0
+    if drift:
+        # guard (f): the drift rate r, regressor the time since the reset
+        row[TAU] += p.drift_dt
+        f3 = row[TAU]
+        p03 = row[PR + 0]
+        p13 = row[PR + 1]
+        p23 = row[PR + 2]
+        p33 = row[PR + 3]
+        # P phi (P symmetric)
+        g0 = p00 * f0 + p01 * f1 + p02 * f2 + p03 * f3
+        g1 = p01 * f0 + p11 * f1 + p12 * f2 + p13 * f3
+        g2 = p02 * f0 + p12 * f1 + p22 * f2 + p23 * f3
+        gr = p03 * f0 + p13 * f1 + p23 * f2 + p33 * f3
+        den = lam + f0 * g0 + f1 * g1 + f2 * g2 + f3 * gr
+    else:
+        f3 = 0.0
+        gr = 0.0
+        # P phi (P symmetric)
+        g0 = p00 * f0 + p01 * f1 + p02 * f2
+        g1 = p01 * f0 + p11 * f1 + p12 * f2
+        g2 = p02 * f0 + p12 * f1 + p22 * f2
+        den = lam + f0 * g0 + f1 * g1 + f2 * g2
     l0 = g0 / den  # eq. 47
     l1 = g1 / den
     l2 = g2 / den
     e = f - (f0 * row[THETA + 0] + f1 * row[THETA + 1] + f2 * row[THETA + 2])  # eq. 35
+    if drift:
+        e -= f3 * row[THETA_R]
+        lr = gr / den
+        row[THETA_R] += lr * e
     row[THETA + 0] += l0 * e  # eq. 46
     row[THETA + 1] += l1 * e
     row[THETA + 2] += l2 * e
@@ -579,6 +638,8 @@ def estimator_step(p, state, axis, x, xdot, f):
         # (it is not in phi^T theta) and does not walk; it learns through its covariance
         # with theta, so that later changes of c that the walk explains stay out of it
         g3 = row[PC + 0] * f0 + row[PC + 1] * f1 + row[PC + 2] * f2
+        if drift:
+            g3 += row[PC_R] * f3
         l3 = g3 / den
         row[C0] += l3 * e
     # eq. 48: P - L phi^T P = P - L (P phi)^T, symmetrised
@@ -608,6 +669,13 @@ def estimator_step(p, state, axis, x, xdot, f):
         row[PC + 1] = (row[PC + 1] - l3 * g1) * scale
         row[PC + 2] = (row[PC + 2] - l3 * g2) * scale
         row[PC + 3] = (row[PC + 3] - l3 * g3) * scale
+        if drift:
+            row[PC_R] = (row[PC_R] - l3 * gr) * scale
+    if drift:
+        row[PR + 0] = (p03 - 0.5 * (l0 * gr + lr * g0)) * scale
+        row[PR + 1] = (p13 - 0.5 * (l1 * gr + lr * g1)) * scale
+        row[PR + 2] = (p23 - 0.5 * (l2 * gr + lr * g2)) * scale
+        row[PR + 3] = (p33 - lr * gr) * scale
     # gate bookkeeping
     row[N_UPD] += 1.0
     if x < row[X_LO]:
@@ -633,7 +701,7 @@ def estimator_step(p, state, axis, x, xdot, f):
         estimator_reset(p, state, axis, row[X0])
         return row[GATE]
     # standard error of K^ (N/m): sigma_e sqrt(P_KK) / l
-    k_std = np.sqrt(row[RESID_MS] * row[P + 0]) / p.position_scale
+    k_std = np.sqrt(row[RESID_MS] * _pkk_given_rate(row)) / p.position_scale
     if row[GATE] > 0.5:
         if row[RESID_AVG] > p.gate_close_residual or k_hat < p.gate_k_min:
             row[GATE] = 0.0
@@ -666,13 +734,23 @@ def estimator_step(p, state, axis, x, xdot, f):
     return row[GATE]
 
 
+@njit(cache=True, inline="always")
+def _pkk_given_rate(row):
+    """``P_KK`` given the drift rate (guard f: ``P_KK - P_Kr^2 / P_rr``; ``P_KK`` without it)."""
+    prr = row[PR + 3]
+    if prr > 0.0:
+        v = row[P + 0] - row[PR + 0] * row[PR + 0] / prr
+        return v if v > 0.0 else 0.0
+    return row[P + 0]
+
+
 @njit(cache=True)
 def estimator_predict(p, state, axis, x, xdot):
     """The force the current estimate predicts at ``(x, xdot)``, ``phi^T theta`` (N), in the
     arithmetic of :func:`estimator_step`'s a-priori residual (eq. 35)."""
     row = state[axis]
     return ((x - row[X0]) / p.position_scale * row[THETA + 0] + xdot / p.velocity_scale * row[THETA + 1]
-            + 1.0 * row[THETA + 2])
+            + 1.0 * row[THETA + 2] + row[TAU] * row[THETA_R])
 
 
 @njit(cache=True)
@@ -691,7 +769,7 @@ def estimator_drift(p, state, axis):
     under guard d the sensor's drift since the contact began, which the reading still holds."""
     if p.offset_walk > 0.0:
         row = state[axis]
-        return row[THETA + 2] - row[C0]
+        return row[THETA + 2] + row[TAU] * row[THETA_R] - row[C0]
     return 0.0
 
 
@@ -703,11 +781,11 @@ def estimator_k_rel_std(p, state, axis):
     k = row[THETA + 0]
     if not k > 0.0:
         return np.inf
-    return np.sqrt(row[RESID_MS] * row[P + 0]) / k
+    return np.sqrt(row[RESID_MS] * _pkk_given_rate(row)) / k
 
 
 @njit(cache=True)
-def estimator_hold(state, axis, walk=0.0):
+def estimator_hold(state, axis, walk=0.0, dt=0.0):
     """A sample that is not used (guard e): theta held, counted as frozen.
 
     Parameters
@@ -721,9 +799,13 @@ def estimator_hold(state, axis, walk=0.0):
         is used (the reference passes ``offset_walk`` in admittance, 0 otherwise). Without it a
         6 s hold under 0.043 N/s of drift left the offset 0.26 N behind, and the first samples
         after it took K^ from 933 to 545 N/m on 978 N/m.
+    dt : float
+        The time the hold lasts, s (the caller passes ``drift_dt``): with guard f the drift's
+        regressor, the time since the reset, goes on through samples that are not used.
     """
     state[axis, FROZEN] = 1.0
     state[axis, FROZEN_RUN] += 1.0
+    state[axis, TAU] += dt  # guard f: the drift goes on in time
     if walk > 0.0:
         state[axis, P + 8] += walk
 

@@ -58,6 +58,7 @@ from teleadapt.blocks.estimator import (
     OUT_K,
     OUT_TRACE,
     OUT_XE,
+    DRIFT_P0 as EST_DRIFT_P0,
     N_UPD as EST_N_UPD,
     P as EST_P,
     PRIOR_BAND as EST_PRIOR_BAND,
@@ -80,6 +81,9 @@ from teleadapt.blocks.selection import ADMIT, EV_DISTRUST, EV_ENTER, EV_EXIT, EV
 
 __all__ = ["ReferenceParams", "ReferenceState", "reference_state", "reference_step", "reference_kernel", "OUTPUTS",
            "force_limit_torque"]
+
+#: the noise variance below which guard (f)'s prior on the drift rate is not widened, N^2
+_DRIFT_VAR_FLOOR = 1e-4
 
 #: largest reading that a release by withdrawal or advance re-tares as drift, N
 _RETARE_MAX = 2.0
@@ -294,7 +298,7 @@ def reference_step(p, s, tick, t, dt, X_m, Xd_m, Xdd_m, F_hf, X_f, Xd_f, F_em):
 
 
 @njit(cache=True, inline="always")
-def _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing, safety, dt):
+def _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing, safety, dt, pushing):
     """The learning phase's probe on axis ``a``: ``(dither amplitude m, force goal N)``.
 
     While the operator pushes and the gate stays shut ``probe_after`` s with ``K^`` known to
@@ -306,7 +310,7 @@ def _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing, s
     limit."""
     amp = 0.0
     fc = f_goal
-    if releasing or fh_n < sp.leave_force or f_goal <= 0.0:
+    if releasing or not (fh_n >= sp.leave_force or pushing) or f_goal <= 0.0:
         rob[a, 17] = 0.0
     else:
         rob[a, 17] += dt
@@ -432,7 +436,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             if use:
                 estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
             else:
-                estimator_hold(est, a, est_p.offset_walk if robust and state == ADMIT else 0.0)
+                estimator_hold(est, a, est_p.offset_walk if robust and state == ADMIT else 0.0, est_p.drift_dt)
         else:
             estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
         estimator_outputs(est_p, est, a, est_out[a])
@@ -444,6 +448,11 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
         thr = sp.enter_force
         f_dec = fm
         releasing = False
+        # the mapped leader advances exit_margin or more ahead of the follower: the operator
+        # pushes on by position, whatever the hand's force (an operator model that pushes what it
+        # feels held 0.04-0.1 N while it ran the leader 15 mm into an 88 N/m object, and the
+        # learning phase, taking that for a release, kept the follower at the onset point)
+        deep_advance = leader_lead > sp.exit_margin and n * Xd_m[a] > 0.0
         if robust or safety:
             # force average and its noise floor (estimated while free)
             w = sp.noise_window
@@ -465,7 +474,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             # (while learning, an operator whose mapped leader still advances ahead of a follower
             # that does not touch has not let go: through the soft leader a 1 mm/s approach
             # pushes 0.06 N; a touch that presses is let go as before, its first back-off tells B)
-            advancing = leader_lead > 0.0 and n * Xd_m[a] > 0.0 and f_dec < 0.5 * thr
+            advancing = leader_lead > 0.0 and n * Xd_m[a] > 0.0 and (f_dec < 0.5 * thr or deep_advance)
             releasing = sp.release_pull and fh_n < sp.leave_force and (
                 (state == LEARN and not advancing) or leader_pen < 0.0 or n * (X_m[a] - X_f[a]) < -sp.exit_margin)
             new = state
@@ -614,6 +623,11 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
         else:
             new, ev = selection_update(sp, state, fm, fh_n, leader_pen, leader_lead, gate)
         if ev == EV_ENTER:
+            if est_p.drift_dt > 0.0:
+                # guard (f)'s prior on the drift rate, in the estimator's coordinates (its P is
+                # the covariance over the residual's variance): drift_std over the noise floor
+                vn = rob[a, 1] if rob[a, 1] > _DRIFT_VAR_FLOOR else _DRIFT_VAR_FLOOR
+                est[a, EST_DRIFT_P0] = est_p.drift_std * est_p.drift_std / vn
             if robust and est_p.retouch_prior > 0.5 and rob[a, 19] > 0.5 and abs(X_f[a] - rob[a, 22]) <= sp.exit_margin:
                 # a re-touch where the last trusted estimate put the surface: the same object,
                 # as far as the loop can tell; start from that estimate (the offset learnt
@@ -752,8 +766,15 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 d_amp = 0.0
                 if robust and sp.probe_noise_k > 0.0:
                     d_amp, f_goal = _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing,
-                                                safety, dt)
-                rate = sp.learn_rate * (f_goal - n * F_em[a])
+                                                safety, dt, deep_advance)
+                f_lr = n * F_em[a]
+                if robust and est_p.drift_dt > 0.0:
+                    # the reading less the drift the estimate's offset took since the onset (guard
+                    # f's rate with it): a reading that rises while the follower holds still is
+                    # no push (0.5 N of drift at 0.05 N/s held the follower at the onset point,
+                    # unexcited, while the operator ran the leader 18 mm in)
+                    f_lr -= n * estimator_drift(est_p, est, a)
+                rate = sp.learn_rate * (f_goal - f_lr)
                 pen[a] += rate * dt
                 pva[0] = pen[a]
                 pva[1] = rate
