@@ -1089,7 +1089,7 @@ def test_a_noise_fit_estimate_does_not_refuse_every_later_sample():
     contacts learn K: 334 and 368 N/m at their ends (measured). Their gate still stayed shut:
     the operator pushes at most 0.10 N (docs/robustness.md, "A self-locking estimate"). Since an
     operator who runs the mapped leader ahead counts as pushing (2026-12-22 afternoon) the first
-    contact (13 s) and the last (2.5 s) are handed to the admittance, K^ 393.5 and 392.9 N/m."""
+    contact (13 s) and the last (2.6 s) are handed to the admittance, K^ 398.5 N/m in both."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior-s4.toml")
@@ -1128,8 +1128,8 @@ def test_a_steady_approach_under_drift_does_not_read_as_stiffness():
     and the reading's drift over the approach is indistinguishable from stiffness, K^ + r / v: the
     first contact ended at K^ 69 N/m (27.8 % off; 78 N/m through its hold). With the drift rate as
     a parameter of the estimate (guard f, ``estimator.drift_rate_std``) the hold tells the rate and,
-    through the approach's covariance of K with it, K: both contacts within 3 % (measured 1.9 %
-    and 0.3 %)."""
+    through the approach's covariance of K with it, K: both contacts within 3 % (measured 0.09 %
+    and 0.24 %)."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior-s4.toml")

@@ -701,7 +701,7 @@ def estimator_step(p, state, axis, x, xdot, f):
         estimator_reset(p, state, axis, row[X0])
         return row[GATE]
     # standard error of K^ (N/m): sigma_e sqrt(P_KK) / l
-    k_std = np.sqrt(row[RESID_MS] * _pkk_given_rate(row)) / p.position_scale
+    k_std = np.sqrt(row[RESID_MS] * row[P + 0]) / p.position_scale
     if row[GATE] > 0.5:
         if row[RESID_AVG] > p.gate_close_residual or k_hat < p.gate_k_min:
             row[GATE] = 0.0
@@ -732,16 +732,6 @@ def estimator_step(p, state, axis, x, xdot, f):
                 # trusted: from here K^ may move as far as the envelope's tolerance from the prior
                 row[PRIOR_BAND] = PRIOR_OPEN_BAND * row[PRIOR_K]
     return row[GATE]
-
-
-@njit(cache=True, inline="always")
-def _pkk_given_rate(row):
-    """``P_KK`` given the drift rate (guard f: ``P_KK - P_Kr^2 / P_rr``; ``P_KK`` without it)."""
-    prr = row[PR + 3]
-    if prr > 0.0:
-        v = row[P + 0] - row[PR + 0] * row[PR + 0] / prr
-        return v if v > 0.0 else 0.0
-    return row[P + 0]
 
 
 @njit(cache=True)
@@ -781,7 +771,7 @@ def estimator_k_rel_std(p, state, axis):
     k = row[THETA + 0]
     if not k > 0.0:
         return np.inf
-    return np.sqrt(row[RESID_MS] * _pkk_given_rate(row)) / k
+    return np.sqrt(row[RESID_MS] * row[P + 0]) / k
 
 
 @njit(cache=True)
