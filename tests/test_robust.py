@@ -1181,3 +1181,21 @@ def test_learning_regulates_the_reading_less_its_estimated_drift():
     m = compute_metrics(simulate(p.scenarios[42]))
     assert m["healthy"], m["problems"]
     assert all(abs(c["K_rel_error_end"]) < 0.1 for c in m["contacts"] if c["admittance"])
+
+
+@pytest.mark.parametrize("spec, i, before", [("envelope-interior-s4.toml", 4, 0.397), ("envelope-interior-s3.toml", 19, 0.796)])
+def test_a_learning_release_backed_off_the_object_lets_go(spec, i, before):
+    """envelope-interior-s4 variant 4 (20 090 N/m, 0.29 N of noise): a touch, a learning release
+    that backs the follower 3.6 mm off, then the operator's hand at 0.10-0.125 N, just over the
+    leave force, with the mapped leader 0.1-0.6 mm outside the surface: the contact state held
+    while the back-off came back at the force law's pace, 0.397 s with nothing touching.
+    envelope-interior-s3 variant 19 (158 N/m, 0.22 N of noise, 0.05 N/s of drift): noise and drift
+    entries with nothing touching, the hand at the leave force, the release starting and stopping,
+    the follower swinging 3.7 mm out and back, never the 5 mm that tells drift: 0.796 s. A learning
+    contact whose release back-off holds the follower outside where the touch began, with the
+    mapped leader outside it too and nothing read, now ends: both healthy (measured)."""
+    from teleadapt.sweep import plan
+
+    m = compute_metrics(simulate(plan(ROOT / "sweeps" / spec).scenarios[i]))
+    assert m["healthy"], m["problems"]
+    assert m["false_contact_max_s"] < 0.3  # before: the `before` column (s)

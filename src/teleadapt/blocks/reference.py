@@ -567,9 +567,15 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # (on the slow average: under 0.3 N of noise a soft object's rise, 0.25 N over
                 # 5 mm of 50 N/m, was lost in the 10-sample average's noise and re-tared away)
                 advanced = state == LEARN and depth > sp.exit_margin and rob[a, 11] - rob[a, 9] < 0.5 * thr
+                # a learning release's back-off holds the follower outside where the touch began,
+                # the mapped leader is outside it too and nothing is read: the operator's hand
+                # pushes the leader toward the surface, not on the object (at 0.10-0.125 N, just
+                # over the leave force, it held the state 0.4 s while the back-off came back)
+                backed_off = (state == LEARN and rob[a, 4] > 0.0 and d_on < 0.0 and leader_pen < 0.0
+                              and f_dec < 0.5 * thr)
                 if (fh_n < sp.leave_force and leader_pen < 0.0 and (
                         f_dec < 0.5 * thr or (not sp.press_entry and leader_pen < -sp.exit_margin))) \
-                        or withdrawn or advanced or left:
+                        or withdrawn or advanced or left or backed_off:
                     rob[a, 3] += 1.0
                 else:
                     rob[a, 3] = 0.0

@@ -98,7 +98,11 @@ object (judged on a force average 10 times slower than ``noise_window``), is not
 the axis is let go and, when the averaged reading is at most 2 N, its sensor axis is re-tared
 by it. A contact also ends when the follower and the mapped leader are both ``exit_margin``
 outside the onset position and the reading is below half the entry threshold, whatever the
-operator's force.
+operator's force, and a learning contact ends when its release back-off holds the follower outside
+the onset position with the mapped leader outside it too and the reading below half the entry
+threshold, whatever the operator's force (its hand then pushes the leader toward the surface, not
+on the object). A mapped leader ``exit_margin`` or more ahead of the follower and advancing is an
+operator who pushes, whatever the hand's force: no learning release, and the probe runs.
 
 A trusted contact whose estimator gate closes (its residual grew or ``K^`` fell under
 ``gate_k_min``) goes back to learning (``EV_DISTRUST``): bumpless, from the reference before the
