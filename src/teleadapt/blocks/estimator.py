@@ -599,37 +599,27 @@ def estimator_step(p, state, axis, x, xdot, f):
     p11 = row[P + 4]
     p12 = row[P + 5]
     p22 = row[P + 8]
-    drift = p.drift_dt > 0.0
-    if drift:
-        # guard (f): the drift rate r, regressor the time since the reset
-        row[TAU] += p.drift_dt
-        f3 = row[TAU]
-        p03 = row[PR + 0]
-        p13 = row[PR + 1]
-        p23 = row[PR + 2]
-        p33 = row[PR + 3]
-        # P phi (P symmetric)
-        g0 = p00 * f0 + p01 * f1 + p02 * f2 + p03 * f3
-        g1 = p01 * f0 + p11 * f1 + p12 * f2 + p13 * f3
-        g2 = p02 * f0 + p12 * f1 + p22 * f2 + p23 * f3
-        gr = p03 * f0 + p13 * f1 + p23 * f2 + p33 * f3
-        den = lam + f0 * g0 + f1 * g1 + f2 * g2 + f3 * gr
-    else:
-        f3 = 0.0
-        gr = 0.0
-        # P phi (P symmetric)
-        g0 = p00 * f0 + p01 * f1 + p02 * f2
-        g1 = p01 * f0 + p11 * f1 + p12 * f2
-        g2 = p02 * f0 + p12 * f1 + p22 * f2
-        den = lam + f0 * g0 + f1 * g1 + f2 * g2
+    # guard (f): the drift rate r, regressor the time since the reset (off: drift_dt = 0 keeps
+    # tau, r and its covariances at zero, and every term below that holds them adds nothing)
+    row[TAU] += p.drift_dt
+    f3 = row[TAU]
+    p03 = row[PR + 0]
+    p13 = row[PR + 1]
+    p23 = row[PR + 2]
+    p33 = row[PR + 3]
+    # P phi (P symmetric)
+    g0 = p00 * f0 + p01 * f1 + p02 * f2 + p03 * f3
+    g1 = p01 * f0 + p11 * f1 + p12 * f2 + p13 * f3
+    g2 = p02 * f0 + p12 * f1 + p22 * f2 + p23 * f3
+    gr = p03 * f0 + p13 * f1 + p23 * f2 + p33 * f3
+    den = lam + f0 * g0 + f1 * g1 + f2 * g2 + f3 * gr
     l0 = g0 / den  # eq. 47
     l1 = g1 / den
     l2 = g2 / den
     e = f - (f0 * row[THETA + 0] + f1 * row[THETA + 1] + f2 * row[THETA + 2])  # eq. 35
-    if drift:
-        e -= f3 * row[THETA_R]
-        lr = gr / den
-        row[THETA_R] += lr * e
+    e -= f3 * row[THETA_R]
+    lr = gr / den
+    row[THETA_R] += lr * e
     row[THETA + 0] += l0 * e  # eq. 46
     row[THETA + 1] += l1 * e
     row[THETA + 2] += l2 * e
@@ -637,9 +627,7 @@ def estimator_step(p, state, axis, x, xdot, f):
         # guard (d)'s fixed point: c0, the offset at the reset, has no regressor of its own
         # (it is not in phi^T theta) and does not walk; it learns through its covariance
         # with theta, so that later changes of c that the walk explains stay out of it
-        g3 = row[PC + 0] * f0 + row[PC + 1] * f1 + row[PC + 2] * f2
-        if drift:
-            g3 += row[PC_R] * f3
+        g3 = row[PC + 0] * f0 + row[PC + 1] * f1 + row[PC + 2] * f2 + row[PC_R] * f3
         l3 = g3 / den
         row[C0] += l3 * e
     # eq. 48: P - L phi^T P = P - L (P phi)^T, symmetrised
@@ -669,13 +657,11 @@ def estimator_step(p, state, axis, x, xdot, f):
         row[PC + 1] = (row[PC + 1] - l3 * g1) * scale
         row[PC + 2] = (row[PC + 2] - l3 * g2) * scale
         row[PC + 3] = (row[PC + 3] - l3 * g3) * scale
-        if drift:
-            row[PC_R] = (row[PC_R] - l3 * gr) * scale
-    if drift:
-        row[PR + 0] = (p03 - 0.5 * (l0 * gr + lr * g0)) * scale
-        row[PR + 1] = (p13 - 0.5 * (l1 * gr + lr * g1)) * scale
-        row[PR + 2] = (p23 - 0.5 * (l2 * gr + lr * g2)) * scale
-        row[PR + 3] = (p33 - lr * gr) * scale
+        row[PC_R] = (row[PC_R] - l3 * gr) * scale
+    row[PR + 0] = (p03 - 0.5 * (l0 * gr + lr * g0)) * scale
+    row[PR + 1] = (p13 - 0.5 * (l1 * gr + lr * g1)) * scale
+    row[PR + 2] = (p23 - 0.5 * (l2 * gr + lr * g2)) * scale
+    row[PR + 3] = (p33 - lr * gr) * scale
     # gate bookkeeping
     row[N_UPD] += 1.0
     if x < row[X_LO]:
