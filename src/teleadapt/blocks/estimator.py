@@ -80,8 +80,9 @@ Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
     positive near the surface, and biases ``K^`` low). With it the robust rule sets
     ``force_threshold = 0``. Held samples go through :func:`estimator_hold`.
 (f) *drift rate* (``drift_dt > 0``, with guard d): the offset's drift rate ``r`` (N/s) is a
-    fifth parameter, regressor ``tau`` the time since the reset (``TAU``, advanced by
-    ``drift_dt`` at every update, frozen sample and hold): ``f = phi^T theta + r tau``. A steady
+    fourth parameter of the regression (guard d's ``c0`` is none), regressor ``tau`` the time
+    since the reset (``TAU``, advanced by ``drift_dt`` at every update, frozen sample and hold):
+    ``f = phi^T theta + r tau``. A steady
     approach makes the penetration a ramp in time, indistinguishable from a drifting reading:
     with the walk alone ``K^ -> K + r / v`` (81.6 N/m on 54 N/m at 1.7 mm/s and 0.048 N/s); a
     hold then tells ``r``, and the covariance of ``K`` with ``r`` built during the approach mends
