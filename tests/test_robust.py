@@ -1106,6 +1106,28 @@ def test_a_noise_fit_estimate_does_not_refuse_every_later_sample():
     assert all(c["admittance"] and abs(c["K_hat_end"] / c["K_true"] - 1.0) < 0.02 for c in long), long
 
 
+def test_a_starved_estimate_presses_until_it_learns():
+    """envelope-interior-s8 variant 46 (14 500 N/m, 7.7 kg with the follower's compensator, 0.27 N
+    of noise): the 3.9 s touch leaves 9 updates and the last position that did not read as a
+    touch 0.031 mm deep (0.45 N), where the onset's 10-sample average crossed the threshold. The
+    learning hold at the hand's 0.1-0.3 N stayed outside that point for 12 s: guard (e) took no
+    sample, so no probe (it needs 50 updates) and no gate, and the contact never reached the
+    admittance (measured before the rule). A contact pushed ``probe_after`` without an update now
+    presses at the probe's trough (the entry threshold plus its amplitude): the first contact is
+    handed on 7.6 s after its onset with K^ 1.1 % off at its end, and the next one too (measured)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s8.toml")
+    v = p.variants[46]
+    assert v["follower.compensator.enabled"] and 10_000 < v["objects.0.stiffness"] < 20_000
+    assert v["sensor.noise_std"] > 0.25
+    m = compute_metrics(simulate(p.scenarios[46]))
+    first = m["contacts"][0]
+    assert first["duration_s"] > 10.0 and first["admittance"], m["contacts"]
+    assert all(c["admittance"] and abs(c["K_rel_error_end"]) < 0.1 for c in m["contacts"] if c["duration_s"] > 2.0)
+    assert m["healthy"], m["problems"]
+
+
 def test_a_release_from_admittance_re_tares_the_drift_its_estimate_holds():
     """envelope-interior-s4 variant 24 (0.29 N of noise, 0.042 N/s of drift, 8.4 kg, 1199 N/m):
     the third contact held 5.8 s and its reading 0.245 N of drift. It is let go with the

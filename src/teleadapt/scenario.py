@@ -342,7 +342,7 @@ class Selection(_M):
     release_pull: bool = Field(True, description="when the operator no longer pushes and the mapped leader is outside, aim at zero force and back off until the force is below half the entry threshold (docs/robustness.md; off: the paper rule)")
     probe_noise_k: float = Field(2.0, ge=0.0, le=100.0, description="the learning phase's probe: while the operator pushes and the estimator's gate stays shut probe_after s, a penetration dither of this many standard deviations of the reading's noise (at least probe_force_min) excites K (robust rule, docs/robustness.md; 0: off, the paper rule)")
     probe_force_min: float = Field(0.1, ge=0.0, le=100.0, description="the probe's least force amplitude, N")
-    probe_after: float = Field(0.5, ge=0.0, le=1e4, description="learning with the gate shut this long before the probe starts, s")
+    probe_after: float = Field(0.5, ge=0.0, le=1e4, description="learning with the gate shut this long before the probe starts, and pushed this long without an estimator update before a starved contact presses at the probe's trough, s")
     probe_hz: float = Field(4.0, gt=0.0, le=100.0, description="the probe's frequency, Hz")
     probe_speed_max: float = Field(0.03, gt=0.0, le=10.0, description="the probe's largest speed, m/s (its amplitude is capped to probe_speed_max / (2 pi probe_hz))")
 

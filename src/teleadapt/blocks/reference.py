@@ -137,7 +137,7 @@ _RELEASE_SPEED_MIN_LEARN = 0.02
 _UPDATE_PUSH_SHARE = 0.35
 
 #: columns of the reference block's robust-rule state ``rob`` (ReferenceState)
-N_ROB = 29
+N_ROB = 31
 
 #: output ports, in the order of the signal bus
 OUTPUTS = ("X_r", "Xd_r", "Xdd_r", "X_adm", "sel", "K_hat", "B_hat", "xe_hat", "gate", "P_trace", "K_used", "B_used")
@@ -192,7 +192,8 @@ class ReferenceState(NamedTuple):
     # the probe's time since it started (s), time learning with the gate shut (s), its amplitude (m),
     # the re-touch prior (estimator.retouch_prior): 1.0 when held, K^ (N/m), B^ (N s/m), x^_e (m),
     # the estimator's P_KK, P_KB, P_BB (normalised) and averaged squared residual (N^2) when last trusted,
-    # the sensor tare's lag per unit drift rate at the estimator's reset (s), the reset's time (s)]
+    # the sensor tare's lag per unit drift rate at the estimator's reset (s), the reset's time (s),
+    # time pushed without an estimator update (s), 1.0 once that starved the estimate this contact]
     rob: np.ndarray = np.zeros((3, N_ROB))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((5, 3))  # the sensor's tare (the loop passes the sensor's own)
@@ -307,15 +308,26 @@ def _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing, s
     estimator: its amplitude ``F_p / |K^ + i w B^|``, at most ``probe_speed_max / w``, followed
     through a first-order lag (``_PROBE_RISE``, also when it ends). The goal's trough stays
     ``F_p`` above the entry threshold and its crest under ``_PROBE_LIMIT_SHARE`` of the force
-    limit."""
+    limit.
+
+    A starved estimate (``rob[a, 29]``: pushed ``probe_after`` s without one update since the
+    last, latched in ``rob[a, 30]`` until the contact ends): the goal rises to that trough, no
+    dither, while ``K^`` is not yet known for the probe. A touch held at the hand's light push
+    presses less deep than guard (e) takes samples (the onset's lagging average put that point
+    0.031 mm into 14 500 N/m, 0.45 N, and a 0.1-0.3 N hold stayed outside it for 12 s with 9
+    updates: no probe, no gate, envelope-interior-s8's 46)."""
     amp = 0.0
     fc = f_goal
     if releasing or not (fh_n >= sp.leave_force or pushing) or f_goal <= 0.0:
         rob[a, 17] = 0.0
+        rob[a, 29] = 0.0
     else:
         rob[a, 17] += dt
-        if rob[a, 17] >= sp.probe_after and est[a, EST_N_UPD] >= est_p.gate_min_updates \
-                and estimator_k_rel_std(est_p, est, a) < _PROBE_K_REL:
+        rob[a, 29] += dt  # pushed since the last update (guard (e) zeroes it on one)
+        if rob[a, 29] >= sp.probe_after:
+            rob[a, 30] = 1.0
+        ready = est[a, EST_N_UPD] >= est_p.gate_min_updates and estimator_k_rel_std(est_p, est, a) < _PROBE_K_REL
+        if rob[a, 17] >= sp.probe_after and (ready or rob[a, 30] > 0.5):
             fp = sp.probe_noise_k * np.sqrt(rob[a, 1])
             if fp < sp.probe_force_min:
                 fp = sp.probe_force_min
@@ -329,12 +341,13 @@ def _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing, s
                     fc = thr + fp
                     if fc < f_goal:
                         fc = f_goal
-            w = 2.0 * np.pi * sp.probe_hz
-            k = est_out[a, OUT_K]
-            bw_ = est_out[a, OUT_B] * w
-            amp = fp / np.sqrt(k * k + bw_ * bw_)
-            if amp > sp.probe_speed_max / w:
-                amp = sp.probe_speed_max / w
+            if ready:
+                w = 2.0 * np.pi * sp.probe_hz
+                k = est_out[a, OUT_K]
+                bw_ = est_out[a, OUT_B] * w
+                amp = fp / np.sqrt(k * k + bw_ * bw_)
+                if amp > sp.probe_speed_max / w:
+                    amp = sp.probe_speed_max / w
     rob[a, 18] += (amp - rob[a, 18]) * (dt / _PROBE_RISE)
     if amp == 0.0 and rob[a, 18] < 1e-9:
         rob[a, 18] = 0.0
@@ -435,10 +448,12 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 use = False
             if use:
                 estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
+                rob[a, 29] = 0.0
             else:
                 estimator_hold(est, a, est_p.offset_walk if robust and state == ADMIT else 0.0, est_p.drift_dt)
         else:
             estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
+            rob[a, 29] = 0.0
         estimator_outputs(est_p, est, a, est_out[a])
         gate = est_out[a, OUT_GATE] > 0.5
         fh_n = n * F_hf[a]
@@ -647,6 +662,8 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 estimator_reset(est_p, est, a, X_f[a])
             rob[a, 27] = tare[4, a]
             rob[a, 28] = t
+            rob[a, 29] = 0.0
+            rob[a, 30] = 0.0
             estimator_outputs(est_p, est, a, est_out[a])
             surf[a] = X_f[a]  # contact point until an estimate is trusted
             pen[a] = 0.0
@@ -671,6 +688,8 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 surf[a] = xr0
                 pen[a] = 0.0
             rob[a, 19] = 0.0  # the estimate no longer fits: no prior for the next contact
+            rob[a, 29] = 0.0
+            rob[a, 30] = 0.0
             estimator_reset(est_p, est, a, X_f[a])
             rob[a, 27] = tare[4, a]
             rob[a, 28] = t

@@ -122,7 +122,10 @@ The probe (``probe_noise_k > 0``): while learning, the operator pushing and the 
 ``probe_after`` s, a sinusoidal penetration dither of ``max(probe_force_min, probe_noise_k
 sigma)`` in force, at ``probe_hz``, at most ``probe_speed_max``, excites the estimator
 (``reference._probe_goal``; a constant light touch does not move the penetration, and with the
-offset a random walk nothing else tells ``K``).
+offset a random walk nothing else tells ``K``). Before ``K^`` is known for the dither, a pushed
+contact that went ``probe_after`` s without one estimator update presses at the dither's trough
+(the entry threshold plus that amplitude) for the rest of its learning: a hold at the hand's
+light push can stay shallower than guard (e) takes samples.
 
 A re-touch (``estimator.retouch_prior``): a contact that begins within ``exit_margin`` of the
 last trusted surface starts its estimator from that estimate (``estimator_reset_prior``), whose
