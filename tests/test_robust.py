@@ -1128,6 +1128,26 @@ def test_a_starved_estimate_presses_until_it_learns():
     assert m["healthy"], m["problems"]
 
 
+def test_a_starved_retouch_takes_samples_from_its_prior_surface():
+    """envelope-interior-s6 variant 59 (27 100 N/m, 4.7 kg without compensators, 0.22 N of noise,
+    a 5 N push): the re-touch at 19.0 s strikes at 15 mm/s (2.3 N, 0.086 mm deep) and leaves the
+    last position that did not read as a touch 0.05 mm deep (1.4 N). The starved hold, raised to
+    the probe's trough, presses 0.5-0.8 N, 0.02-0.03 mm deep: outside that point, so guard (e)
+    took no sample for 5.2 s and the contact never reached the admittance, although the re-touch
+    prior (K^ 0.2 % off) knew the surface (measured before the rule). A starved re-touch now
+    takes the prior's surface as that point: handed on 2.3 s after its onset (measured)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s6.toml")
+    v = p.variants[59]
+    assert not v["follower.compensator.enabled"] and v["objects.0.stiffness"] > 20_000
+    m = compute_metrics(simulate(p.scenarios[59]))
+    retouch = [c for c in m["contacts"] if 18.9 < c["t_start_s"] < 19.1]
+    assert len(retouch) == 1 and retouch[0]["duration_s"] > 2.0, m["contacts"]
+    assert retouch[0]["admittance"] and abs(retouch[0]["K_rel_error_end"]) < 0.1, retouch
+    assert m["healthy"], m["problems"]
+
+
 def test_a_release_from_admittance_re_tares_the_drift_its_estimate_holds():
     """envelope-interior-s4 variant 24 (0.29 N of noise, 0.042 N/s of drift, 8.4 kg, 1199 N/m):
     the third contact held 5.8 s and its reading 0.245 N of drift. It is let go with the

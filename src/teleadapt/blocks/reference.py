@@ -415,7 +415,12 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             # averaged reading crosses the threshold 0.6 mm deep in 900 N/m at 29 mm/s, and the
             # learning phase's first back-off runs through those 0.6 mm at 27 mm/s: the samples
             # that tell B); a bounce or a pull-away reads zero force outside it
-            informed = est[a, EST_N_UPD] >= 10.0 and est_out[a, OUT_K] >= est_p.gate_k_min
+            # (or, once starved (rob[a, 30], _probe_goal), a re-touch holding its prior: the
+            # prior's surface (its K^ 0.2 % off on 27 100 N/m) bounds the samples where the re-touch's
+            # impact, 2.3 N at 15 mm/s, left the last non-touch point 0.05 mm deep, 1.4 N, deeper
+            # than the starved hold presses; envelope-interior-s6's 59)
+            informed = (est[a, EST_N_UPD] >= 10.0 or (robust and rob[a, 30] > 0.5 and est[a, EST_PRIOR_BAND] > 0.0)) \
+                and est_out[a, OUT_K] >= est_p.gate_k_min
             x_in = n * (rob[a, 14] if robust else est[a, EST_X0])
             if informed and n * est_out[a, OUT_XE] < x_in:
                 x_in = n * est_out[a, OUT_XE]

@@ -125,7 +125,8 @@ sigma)`` in force, at ``probe_hz``, at most ``probe_speed_max``, excites the est
 offset a random walk nothing else tells ``K``). Before ``K^`` is known for the dither, a pushed
 contact that went ``probe_after`` s without one estimator update presses at the dither's trough
 (the entry threshold plus that amplitude) for the rest of its learning: a hold at the hand's
-light push can stay shallower than guard (e) takes samples.
+light push can stay shallower than guard (e) takes samples. A starved re-touch that holds the
+re-touch prior takes the prior's surface as guard (e)'s point.
 
 A re-touch (``estimator.retouch_prior``): a contact that begins within ``exit_margin`` of the
 last trusted surface starts its estimator from that estimate (``estimator_reset_prior``), whose
