@@ -214,6 +214,16 @@ def torque_limit_on(sp):
 
 
 @njit(cache=True, inline="always")
+def _mark_reset(rob, a, tare, t):
+    """What the robust rule keeps of an estimator reset on axis ``a``: the tare's lag per unit
+    drift rate and the time (``_untared_drift``), and no update missed yet (``_probe_goal``)."""
+    rob[a, 27] = tare[4, a]
+    rob[a, 28] = t
+    rob[a, 29] = 0.0
+    rob[a, 30] = 0.0
+
+
+@njit(cache=True, inline="always")
 def _untared_drift(est_p, est, rob, a, n, t):
     """The drift (N along the normal, >= 0) that the reading already held when the estimator
     was reset: the rate at which its offset walked since (the sensor's drift, guard d) times the
@@ -326,8 +336,9 @@ def _probe_goal(sp, est_p, est, est_out, rob, a, fh_n, f_goal, thr, releasing, s
         rob[a, 29] += dt  # pushed since the last update (guard (e) zeroes it on one)
         if rob[a, 29] >= sp.probe_after:
             rob[a, 30] = 1.0
-        ready = est[a, EST_N_UPD] >= est_p.gate_min_updates and estimator_k_rel_std(est_p, est, a) < _PROBE_K_REL
-        if rob[a, 17] >= sp.probe_after and (ready or rob[a, 30] > 0.5):
+        ready = rob[a, 17] >= sp.probe_after and est[a, EST_N_UPD] >= est_p.gate_min_updates \
+            and estimator_k_rel_std(est_p, est, a) < _PROBE_K_REL
+        if ready or (rob[a, 17] >= sp.probe_after and rob[a, 30] > 0.5):
             fp = sp.probe_noise_k * np.sqrt(rob[a, 1])
             if fp < sp.probe_force_min:
                 fp = sp.probe_force_min
@@ -665,10 +676,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                                       rob[a, 24], rob[a, 25], rob[a, 26])
             else:
                 estimator_reset(est_p, est, a, X_f[a])
-            rob[a, 27] = tare[4, a]
-            rob[a, 28] = t
-            rob[a, 29] = 0.0
-            rob[a, 30] = 0.0
+            _mark_reset(rob, a, tare, t)
             estimator_outputs(est_p, est, a, est_out[a])
             surf[a] = X_f[a]  # contact point until an estimate is trusted
             pen[a] = 0.0
@@ -693,11 +701,8 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 surf[a] = xr0
                 pen[a] = 0.0
             rob[a, 19] = 0.0  # the estimate no longer fits: no prior for the next contact
-            rob[a, 29] = 0.0
-            rob[a, 30] = 0.0
             estimator_reset(est_p, est, a, X_f[a])
-            rob[a, 27] = tare[4, a]
-            rob[a, 28] = t
+            _mark_reset(rob, a, tare, t)
             estimator_outputs(est_p, est, a, est_out[a])
         elif ev == EV_TRUST:
             surf[a] = est_out[a, OUT_XE]
