@@ -1148,6 +1148,28 @@ def test_a_starved_retouch_takes_samples_from_its_prior_surface():
     assert m["healthy"], m["problems"]
 
 
+
+def test_an_unknown_estimate_does_not_take_samples_outside_the_touch():
+    """envelope-interior-s7 variant 53 (1134 N/m, 0.55 kg with the follower's compensator, 0.25 N
+    of noise, 0.043 N/s of drift, a 0.5 N push): ten updates of the light touch at 5.46 s put K^ at
+    300-1300 N/m and the surface 0.2-1.4 mm out; guard (e) took that surface as the bound of its
+    samples, and 68 samples of the follower's rebound outside the object (no force) kept K^ at
+    893-897 N/m, 21 % low, at the end of both long contacts (measured before the rule; a least-squares fit of the
+    same samples without those of no force gives 1134.1 N/m). Under the robust rule the estimated
+    surface bounds the samples only once K^ is known to better than half (or the contact starved):
+    K^ ends within 0.2 % (measured)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s7.toml")
+    v = p.variants[53]
+    assert v["follower.compensator.enabled"] and 1000 < v["objects.0.stiffness"] < 1300
+    assert v["sensor.noise_std"] > 0.2 and v["sensor.drift"] > 0.04
+    m = compute_metrics(simulate(p.scenarios[53]))
+    long = [c for c in m["contacts"] if c["duration_s"] > 2.0]
+    assert len(long) == 2, m["contacts"]
+    assert all(c["admittance"] and abs(c["K_rel_error_end"]) < 0.05 for c in long), long
+    assert m["healthy"], m["problems"]
+
 def test_a_release_from_admittance_re_tares_the_drift_its_estimate_holds():
     """envelope-interior-s4 variant 24 (0.29 N of noise, 0.042 N/s of drift, 8.4 kg, 1199 N/m):
     the third contact held 5.8 s and its reading 0.245 N of drift. It is let go with the

@@ -68,7 +68,8 @@ Guards (SYSTEM.md sec. 6; each is a parameter and can be switched off):
 (e) *inside only* (``update_inside``, applied by the reference block, which knows the
     contact state and the object's normal): a sample updates only while the axis is in
     contact and the follower is at or inside the surface (its last position before the force
-    read as a touch; the outer of that and ``x^_e`` once 10 updates ran), and where the
+    read as a touch; the outer of that and ``x^_e`` once 10 updates ran, under the robust rule
+    once ``K^`` is also known to better than half or the contact starved), and where the
     estimate predicts a push (the object cannot pull; under the robust rule at least 0.35 of
     the entry threshold, and the contact's push, :func:`estimator_predict_contact`, without
     the drift the offset walked since the reset). The spring-damper law holds

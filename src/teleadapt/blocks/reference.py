@@ -432,11 +432,20 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             # than the starved hold presses; envelope-interior-s6's 59)
             informed = (est[a, EST_N_UPD] >= 10.0 or (robust and rob[a, 30] > 0.5 and est[a, EST_PRIOR_BAND] > 0.0)) \
                 and est_out[a, OUT_K] >= est_p.gate_k_min
+            # Under the robust rule the estimated surface extends the samples outward only once K^
+            # is known to better than half (the probe's test), or once the contact starved: the
+            # first updates of a light touch on 1134 N/m put K^ at 300-1300 N/m and the surface
+            # 0.2-1.4 mm out, 68 samples of the follower's rebound, up to 0.6 mm outside the
+            # object, read no force there, and they kept K^ 21 % low for the whole contact
+            # (envelope-interior-s7's 53); a starved hold 0.02 mm outside the last non-touch
+            # point on 17 300 N/m still needs the surface of ten updates (K^ 5 % off,
+            # envelope-interior-s2's 44)
+            known = informed and not (robust and estimator_k_rel_std(est_p, est, a) >= _PROBE_K_REL)
             x_in = n * (rob[a, 14] if robust else est[a, EST_X0])
-            if informed and n * est_out[a, OUT_XE] < x_in:
+            if (known or (informed and rob[a, 30] > 0.5)) and n * est_out[a, OUT_XE] < x_in:
                 x_in = n * est_out[a, OUT_XE]
             use = state != 0 and n * X_f[a] >= x_in
-            if use and informed and not (robust and estimator_k_rel_std(est_p, est, a) >= _PROBE_K_REL):
+            if use and known:
                 # the object pushes and cannot pull: where the estimate predicts no push (the
                 # follower leaves faster than the damper lets the surface follow, f = 0) the
                 # linear law does not hold either (without this test object 1's first touch, whose
