@@ -1154,8 +1154,9 @@ def test_an_unknown_estimate_does_not_take_samples_outside_the_touch():
     of noise, 0.043 N/s of drift, a 0.5 N push): ten updates of the light touch at 5.46 s put K^ at
     300-1300 N/m and the surface 0.2-1.4 mm out; guard (e) took that surface as the bound of its
     samples, and 68 samples of the follower's rebound outside the object (no force) kept K^ at
-    893-897 N/m, 21 % low, at the end of both long contacts (measured before the rule; a least-squares fit of the
-    same samples without those of no force gives 1134.1 N/m). Under the robust rule the estimated
+    893-897 N/m, 21 % low, at the end of both long contacts (measured before the rule; a
+    least-squares fit of the same samples without those of no force gives 1134.1 N/m on the
+    noise-free force). Under the robust rule the estimated
     surface bounds the samples only once K^ is known to better than half (or the contact starved):
     K^ ends within 0.2 % (measured)."""
     from teleadapt.sweep import plan
