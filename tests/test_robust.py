@@ -1148,7 +1148,6 @@ def test_a_starved_retouch_takes_samples_from_its_prior_surface():
     assert m["healthy"], m["problems"]
 
 
-
 def test_an_unknown_estimate_does_not_take_samples_outside_the_touch():
     """envelope-interior-s7 variant 53 (1134 N/m, 0.55 kg with the follower's compensator, 0.25 N
     of noise, 0.043 N/s of drift, a 0.5 N push): ten updates of the light touch at 5.46 s put K^ at
@@ -1156,9 +1155,8 @@ def test_an_unknown_estimate_does_not_take_samples_outside_the_touch():
     samples, and 68 samples of the follower's rebound outside the object (no force) kept K^ at
     893-897 N/m, 21 % low, at the end of both long contacts (measured before the rule; a
     least-squares fit of the same samples without those of no force gives 1134.1 N/m on the
-    noise-free force). Under the robust rule the estimated
-    surface bounds the samples only once K^ is known to better than half (or the contact starved):
-    K^ ends within 0.2 % (measured)."""
+    noise-free force). Under the robust rule the estimated surface bounds the samples only once
+    K^ is known to better than half (or the contact starved): K^ ends within 0.2 % (measured)."""
     from teleadapt.sweep import plan
 
     p = plan(ROOT / "sweeps" / "envelope-interior-s7.toml")
@@ -1170,6 +1168,7 @@ def test_an_unknown_estimate_does_not_take_samples_outside_the_touch():
     assert len(long) == 2, m["contacts"]
     assert all(c["admittance"] and abs(c["K_rel_error_end"]) < 0.05 for c in long), long
     assert m["healthy"], m["problems"]
+
 
 def test_a_release_from_admittance_re_tares_the_drift_its_estimate_holds():
     """envelope-interior-s4 variant 24 (0.29 N of noise, 0.042 N/s of drift, 8.4 kg, 1199 N/m):
