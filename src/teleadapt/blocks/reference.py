@@ -471,14 +471,13 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # out is the release, with whatever the sensor drifted meanwhile (1 N after 13 s
                 # at 0.04 N/s: read as contact while the follower withdrew 16 mm, K^ 1165 -> 23 N/m)
                 use = False
-            if use:
-                estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
-                rob[a, 29] = 0.0
-            else:
-                estimator_hold(est, a, est_p.offset_walk if robust and state == ADMIT else 0.0, est_p.drift_dt)
         else:
+            use = True  # every sample (the paper rule)
+        if use:
             estimator_step(est_p, est, a, X_f[a], Xd_f[a], F_em[a])
-            rob[a, 29] = 0.0
+            rob[a, 29] = 0.0  # an update: the estimate is not starved (_probe_goal)
+        else:
+            estimator_hold(est, a, est_p.offset_walk if robust and state == ADMIT else 0.0, est_p.drift_dt)
         estimator_outputs(est_p, est, a, est_out[a])
         gate = est_out[a, OUT_GATE] > 0.5
         fh_n = n * F_hf[a]
