@@ -1275,18 +1275,53 @@ def test_a_learning_release_backed_off_the_object_lets_go(spec, i, before):
     assert m["false_contact_max_s"] < 0.3  # before: the `before` column (s)
 
 
-@pytest.mark.xfail(strict=True, reason="known failure (docs/robustness.md, 'What fails now'): a drifted re-touch "
-                                       "trusts the last contact's surface, 2.6 mm outside the object")
 def test_a_drifted_retouch_on_a_soft_object_does_not_trust_a_surface_outside_it():
-    """envelope-interior-s3 variant 19, the whole 25 s: at 21.5 s the reading (0.05 N/s of drift,
-    untared while the follower moves) enters a contact 0.9 mm outside the 158 N/m object; the
-    re-touch prior puts the surface where the last contact's drifted estimate left it (597.4 mm,
-    the object at 600 mm), the gate opens on it and the admittance holds the follower 1.7 mm off
-    the object for 1.14 s while the mapped leader creeps to the surface. Healthy with the
-    torque-level gain of 3 (a trajectory that happens to re-touch elsewhere), not with 6, 10 or 20,
-    nor with 3 and a gain of 15 beyond the whole limit (measured); strict: it reports when a change
-    mends it."""
+    """envelope-interior-s3 variant 19, the whole 25 s (158 N/m, 0.22 N of noise, 0.05 N/s of
+    drift, a 0.46 mm/s approach): the reading, untared while the follower moved, held 0.21 N of
+    drift when it entered two contacts on nothing at 4.2 and 4.5 s; the long contact learnt its
+    surface with that drift in it, and at 21.5 s the re-touch prior trusted that surface 2.6 mm
+    outside the object and held the admittance off it for 1.1 s (until 2026-12-24, a strict
+    xfail). The second of those contacts' release, latched behind the onset point, now
+    withdraws to its exit and re-tares its slow average: the reading is centred before the
+    object is touched, and both long contacts end with K^ within 5 % (measured 2.9 % and 2.5 %)."""
     from teleadapt.sweep import plan
 
-    m = compute_metrics(simulate(plan(ROOT / "sweeps" / "envelope-interior-s3.toml").scenarios[19]))
+    p = plan(ROOT / "sweeps" / "envelope-interior-s3.toml")
+    v = p.variants[19]
+    assert v["follower.compensator.enabled"] and v["sensor.drift"] > 0.04 and v["objects.0.stiffness"] < 200
+    tr = simulate(p.scenarios[19])
+    t = tr.t
+    before = (t > 4.9) & (t < 5.1)  # free, after the two contacts on drift, before the touch
+    assert tr["sel"][before, 0].max() == 0
+    assert abs((tr["F_em"][before, 0] - tr["F_e"][before, 0]).mean()) < 0.1
+    m = compute_metrics(tr)
+    long = [c for c in m["contacts"] if c["duration_s"] > 1.0]
+    assert len(long) == 2 and all(c["admittance"] and c["K_rel_error_end"] < 0.05 for c in long), long
+    assert m["healthy"], m["problems"]
+
+
+def test_a_learning_release_under_a_hand_at_the_leave_force_withdraws_to_its_exit():
+    """envelope-interior-s2 variant 26 (1600 N/m, 0.16 N of noise, 0.046 N/s of drift, a 0.45 mm/s
+    approach under a hand of 0.04-0.11 N): the reading held 0.19-0.25 N of drift, untared while the
+    follower moved, over half the entry threshold. The contact entered at 4.83 s; its learning
+    release backed the follower 3-3.5 mm off, which pulled the hand (the leader tracks the
+    follower) over the leave force, and the back-off's return let it under again: a 4 Hz swing
+    that never reached the object, a false contact of 0.39 s (measured before the latch). Latched
+    2 mm behind the onset point while the hand stays under twice the leave force, the release
+    withdraws to its exit and re-tares the drift; the next touch is learnt and handed on (K^ ends
+    its two long contacts 6.7 % and 6.5 % off, measured; 2.0 % and 1.9 % on the swing's code, whose
+    false contact failed the run)."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s2.toml")
+    v = p.variants[26]
+    assert v["sensor.drift"] > 0.04 and v["operator.approach_speed"] < 1e-3 and v["follower.compensator.enabled"]
+    tr = simulate(p.scenarios[26])
+    m = compute_metrics(tr)
+    assert m["false_contact_max_s"] < 0.3, m["false_contact_max_s"]
+    t = tr.t
+    swing = (t > 4.9) & (t < 5.6)  # the swing's span before: the follower withdrew at most 3.6 mm
+    assert tr["X_f"][swing, 0].min() < 0.6 - 0.0045  # now it withdraws to its exit
+    long = [c for c in m["contacts"] if c["duration_s"] > 2.0]
+    assert len(long) == 2 and all(c["admittance"] and c["K_rel_error_end"] < 0.1 for c in long), long
     assert m["healthy"], m["problems"]

@@ -130,6 +130,10 @@ _ENTRY_WITHDRAW_SPEED = 0.005
 _RELEASE_SPEED_MIN = 0.01
 #: ... and while learning, m/s
 _RELEASE_SPEED_MIN_LEARN = 0.02
+#: a learning release that has backed the follower this share of exit_margin behind the onset
+#: point goes on while the hand stays under _RELEASE_LATCH_HAND times the leave force
+_RELEASE_LATCH_BEHIND = 0.4
+_RELEASE_LATCH_HAND = 2.0
 
 #: under the robust rule a sample updates the estimate only where it predicts at least this share
 #: of the entry threshold (guard e; 0.5 kept a pure spring's B^ over 0.5 N s/m for 3.8 s under
@@ -137,7 +141,7 @@ _RELEASE_SPEED_MIN_LEARN = 0.02
 _UPDATE_PUSH_SHARE = 0.35
 
 #: columns of the reference block's robust-rule state ``rob`` (ReferenceState)
-N_ROB = 31
+N_ROB = 32
 
 #: output ports, in the order of the signal bus
 OUTPUTS = ("X_r", "Xd_r", "Xdd_r", "X_adm", "sel", "K_hat", "B_hat", "xe_hat", "gate", "P_trace", "K_used", "B_used")
@@ -193,7 +197,8 @@ class ReferenceState(NamedTuple):
     # the re-touch prior (estimator.retouch_prior): 1.0 when held, K^ (N/m), B^ (N s/m), x^_e (m),
     # the estimator's P_KK, P_KB, P_BB (normalised) and averaged squared residual (N^2) when last trusted,
     # the sensor tare's lag per unit drift rate at the estimator's reset (s), the reset's time (s),
-    # time pushed without an estimator update (s), 1.0 once that starved the estimate this contact]
+    # time pushed without an estimator update (s), 1.0 once that starved the estimate this contact,
+    # 1.0 while a learning release runs (2.0 once its latch has held it on)]
     rob: np.ndarray = np.zeros((3, N_ROB))
     acc_f: np.ndarray = np.zeros(3)  # rate-limited mapped leader acceleration, m/s^2
     tare: np.ndarray = np.zeros((5, 3))  # the sensor's tare (the loop passes the sensor's own)
@@ -516,6 +521,18 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             advancing = leader_lead > 0.0 and n * Xd_m[a] > 0.0 and (f_dec < 0.5 * thr or deep_advance)
             releasing = sp.release_pull and fh_n < sp.leave_force and (
                 (state == LEARN and not advancing) or leader_pen < 0.0 or n * (X_m[a] - X_f[a]) < -sp.exit_margin)
+            # a learning release that has backed the follower _RELEASE_LATCH_BEHIND exit_margin behind
+            # the onset point goes on while the hand stays under twice the leave force: the leader
+            # tracks the follower, so the back-off pulled the hand over the leave force and the return
+            # let it under again, a 4 Hz swing 3-3.5 mm deep that never reached the object while the
+            # reading held 0.16-0.25 N of untared drift (envelope-interior-s2's 26, s7's 3, s11's 12,
+            # docs/robustness.md); now it withdraws to its exit (`withdrawn`, below)
+            latched = sp.release_pull and state == LEARN and rob[a, 31] > 0.5 and not releasing \
+                and not advancing and fh_n < _RELEASE_LATCH_HAND * sp.leave_force \
+                and n * (X_f[a] - rob[a, 10]) < -_RELEASE_LATCH_BEHIND * sp.exit_margin
+            if latched:
+                releasing = True
+            rob[a, 31] = (2.0 if (latched or rob[a, 31] > 1.5) else 1.0) if (releasing and state == LEARN) else 0.0
             new = state
             ev = EV_NONE
             if state == 0:
@@ -610,8 +627,11 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # the mapped leader is outside it too and nothing is read: the operator's hand
                 # pushes the leader toward the surface, not on the object (at 0.10-0.125 N, just
                 # over the leave force, it held the state 0.4 s while the back-off came back)
+                # (once latched, on the slow average too: under 0.25 N of noise the 10-sample average
+                # dipped under half the threshold over 0.2 N of drift and ended the contact there,
+                # without the re-tare its withdrawal gives, envelope-interior-s7's 53)
                 backed_off = (state == LEARN and rob[a, 4] > 0.0 and d_on < 0.0 and leader_pen < 0.0
-                              and f_dec < 0.5 * thr)
+                              and f_dec < 0.5 * thr and (rob[a, 31] < 1.5 or rob[a, 11] < 0.5 * thr))
                 if (fh_n < sp.leave_force and leader_pen < 0.0 and (
                         f_dec < 0.5 * thr or (not sp.press_entry and leader_pen < -sp.exit_margin))) \
                         or withdrawn or advanced or left or backed_off:
@@ -623,6 +643,15 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     ev = EV_EXIT
                     rob[a, 3] = 0.0
                     f_rt = f_dec if (withdrawn or advanced) else 0.0
+                    if state == LEARN and withdrawn and rob[a, 31] > 1.5:
+                        # a latched release's withdrawal: what it reads is drift (it did not fall
+                        # over the withdrawal), and the 10-sample average near half the threshold
+                        # is a coin toss; re-tare the slow average (left in, 0.2 N of drift entered
+                        # a contact 1.6 mm outside the object and held the admittance off it on
+                        # K^ 59 % low, envelope-interior-s7's 53). Not after every learning
+                        # withdrawal: after a bounce the slow average still holds its force (an
+                        # uncompensated tool's next impact then held 131-164 ms, four runs)
+                        f_rt = rob[a, 11]
                     if state == ADMIT and f_rt < 0.5 * thr:
                         # the drift the reading holds by the estimate: what the tare missed at the
                         # onset and what the offset walked since. The 10-sample average alone is a

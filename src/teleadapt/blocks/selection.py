@@ -102,7 +102,12 @@ operator's force, and a learning contact ends when its release back-off holds th
 the onset position with the mapped leader outside it too and the reading below half the entry
 threshold, whatever the operator's force (its hand then pushes the leader toward the surface, not
 on the object). A mapped leader ``exit_margin`` or more ahead of the follower and advancing is an
-operator who pushes, whatever the hand's force: no learning release, and the probe runs.
+operator who pushes, whatever the hand's force: no learning release, and the probe runs. A
+learning release that has backed the follower 0.4 ``exit_margin`` behind the onset position
+goes on while the hand stays under twice ``leave_force`` (the leader tracks the follower, so the
+back-off itself pulls the hand over the leave force: a 4 Hz swing that never reached the
+object); latched, its withdrawal re-tares by the slow average, and its exit by back-off needs
+the slow average under half the entry threshold too.
 
 A trusted contact whose estimator gate closes (its residual grew or ``K^`` fell under
 ``gate_k_min``) goes back to learning (``EV_DISTRUST``): bumpless, from the reference before the
