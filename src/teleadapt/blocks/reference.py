@@ -527,9 +527,10 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
             # let it under again, a 4 Hz swing 3-3.5 mm deep that never reached the object while the
             # reading held 0.16-0.25 N of untared drift (envelope-interior-s2's 26, s7's 3, s11's 12,
             # docs/robustness.md); now it withdraws to its exit (`withdrawn`, below)
+            d_on = n * (X_f[a] - rob[a, 10])  # the follower against where the touch began (in contact)
             latched = sp.release_pull and state == LEARN and rob[a, 31] > 0.5 and not releasing \
                 and not advancing and fh_n < _RELEASE_LATCH_HAND * sp.leave_force \
-                and n * (X_f[a] - rob[a, 10]) < -_RELEASE_LATCH_BEHIND * sp.exit_margin
+                and d_on < -_RELEASE_LATCH_BEHIND * sp.exit_margin
             if latched:
                 releasing = True
             rob[a, 31] = (2.0 if (latched or rob[a, 31] > 1.5) else 1.0) if (releasing and state == LEARN) else 0.0
@@ -560,8 +561,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                 # without it rising: the reading is drift, not contact. Withdrawn counts from
                 # the deeper of the surface in use and the onset point: a drifting reading
                 # moves the estimated surface out with the follower (x^_e ran 600 -> 517 mm
-                # under 0.05 N/s of drift), the onset point stays where the touch was
-                d_on = n * (X_f[a] - rob[a, 10])
+                # under 0.05 N/s of drift), the onset point stays where the touch was (d_on)
                 # once K^ is trusted the surface lies at most F_onset / K^ outside the onset
                 # point: a follower withdrawn past that (and a fifth of exit_margin) touches
                 # nothing, however slowly it withdraws (a drifted reading of 0.4 N held the state
