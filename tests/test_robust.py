@@ -1325,3 +1325,32 @@ def test_a_learning_release_under_a_hand_at_the_leave_force_withdraws_to_its_exi
     long = [c for c in m["contacts"] if c["duration_s"] > 2.0]
     assert len(long) == 2 and all(c["admittance"] and c["K_rel_error_end"] < 0.1 for c in long), long
     assert m["healthy"], m["problems"]
+
+
+def test_a_released_trusted_contact_judges_the_reading_now_not_its_lagging_average():
+    """envelope-interior-s15 variant 41 (1880 N/m, 6.5 kg without the follower's compensator,
+    0.044 N/s of drift): the operator lets go of the trusted contact at 24.2 s and the force falls
+    from 2 N to the 0.33 N of drift within 0.1 s, but the 100-sample average took 0.3 s to follow it.
+    Judged on that average, the follower had to be 0.3-0.9 mm outside the trusted surface, and the
+    uncompensated tool's sag held it 0.14-0.33 mm outside: a false contact of 0.506 s (measured
+    before). The reading now counts at most the 10-sample average plus its noise (noise_k
+    sigma) and the damper's share of a withdrawal, and the contact ends within 0.1 s of the
+    follower leaving the object."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s15.toml")
+    v = p.variants[41]
+    assert not v["follower.compensator.enabled"] and v["follower.perturbation.payload_kg"] > 6.0
+    tr = simulate(p.scenarios[41])
+    m = compute_metrics(tr)
+    assert m["false_contact_max_s"] < 0.3, m["false_contact_max_s"]
+    t, sel, x = tr.t, tr["sel"][:, 0], tr["X_f"][:, 0]
+    after = t > 24.15
+    left = after & (x < 0.6)  # the follower off the object (rest 0.6 m, normal +1)
+    t_left = t[left][0]
+    assert 24.15 < t_left < 24.3, t_left
+    t_free = t[after & (sel == 0)][0]
+    assert t_free < t_left + 0.1, (t_left, t_free)
+    long = [c for c in m["contacts"] if c["duration_s"] > 2.0]
+    assert len(long) == 2 and all(c["admittance"] and c["K_rel_error_end"] < 0.05 for c in long), long
+    assert m["healthy"], m["problems"]

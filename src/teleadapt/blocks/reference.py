@@ -583,16 +583,19 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     if w_k < w_on:
                         w_on = w_k
                 withdrawn = releasing and (depth < -sp.exit_margin or d_on < -w_on)
-                k_s = 0.0  # the stiffness and surface a release is judged against
+                k_s = 0.0  # the stiffness, damping and surface a release is judged against
+                b_s = 0.0
                 x_s = 0.0
                 if state == ADMIT and trusted[a, 0] > 0.0:
                     k_s = trusted[a, 0]
+                    b_s = trusted[a, 1]
                     x_s = surf[a]
                 elif state == LEARN and rob[a, 19] > 0.5 and rob[a, 20] > 0.0:
                     # learning from the re-touch prior: the prior's surface is known as well
                     # (a noisy reading entered 3 mm outside a surface trusted at 25 600 N/m, and
                     # the release withdrew the 5 mm from that point for 0.6 s)
                     k_s = rob[a, 20]
+                    b_s = rob[a, 21]
                     x_s = rob[a, 22]
                 if releasing and k_s > 0.0 and not withdrawn:
                     # a trusted contact let go, the follower outside the trusted surface by more
@@ -600,13 +603,24 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # own error): it touches nothing, the reading is drift (0.28 N of it held the
                     # state 0.5 s while a sagging follower crept out the 1 mm past the onset point)
                     # The reading: the slow average (it lags a falling force, so it errs on
-                    # holding on) less the drift the estimate's offset walked through the contact
+                    # holding on), but no more than the 10-sample average plus its noise (noise_k of
+                    # its sigma) and, while the follower withdraws, the damper's share B^ |v| (a
+                    # touching follower that withdraws reads K d - B |v|): the slow average took
+                    # 0.3 s to follow a release from 2 N to 0.33 N of drift, and a sagging follower
+                    # held 0.14-0.33 mm outside the object read as pressed 0.3-0.9 mm in for 0.5 s
+                    # (envelope-interior-s15's 41, docs/robustness.md); less the drift the
+                    # estimate's offset walked through the contact
                     # (guard d; 0.17 N of it after a 15 s hold on 98 N/m held the state 0.35 s
                     # after the pull-away), at least its noise floor (noise_k of its sigma), not
                     # the entry threshold: enter_force / K^ is 3 mm on 98 N/m
                     # (less the drift it held at the reset, which is no push either; the surface
                     # then lies s_in deeper)
-                    f_w = rob[a, 11] - n * estimator_drift(est_p, est, a) - d_pre
+                    f_now = f_dec + sp.noise_k * _avg_sigma(rob[a, 1], sp.noise_window)
+                    v_n = n * Xd_f[a]
+                    if v_n < 0.0:
+                        f_now -= b_s * v_n
+                    f_w = rob[a, 11] if rob[a, 11] < f_now else f_now
+                    f_w -= n * estimator_drift(est_p, est, a) + d_pre
                     f_n = sp.noise_k * _avg_sigma(rob[a, 1], 10.0 * sp.noise_window)
                     if not f_n > 0.0:
                         f_n = thr
