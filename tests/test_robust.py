@@ -1354,3 +1354,28 @@ def test_a_released_trusted_contact_judges_the_reading_now_not_its_lagging_avera
     long = [c for c in m["contacts"] if c["duration_s"] > 2.0]
     assert len(long) == 2 and all(c["admittance"] and c["K_rel_error_end"] < 0.05 for c in long), long
     assert m["healthy"], m["problems"]
+
+
+def test_a_return_onto_a_surface_learnt_but_not_yet_trusted_lands():
+    """envelope-interior-s20 variant 47 (18 400 N/m, both compensators, 0.26 N of noise, a 0.5 N
+    push, a 0.4 mm/s approach): the first touches come under a hand of 0.02-0.05 N, under the
+    leave force, and each learning release backs the follower off 5 mm with the gate shut. The
+    hand meanwhile runs the free leader 14 mm into the object, and the free reference came back
+    at the approach limit (20 mm/s): the landing profile waited for a trusted K^. The touch at
+    5.86 s peaked 2.2 N and held 1.8 N at the learning phase's floor, a sustained 2.07 N against a
+    bound of 2.06 N (measured before). Now a return onto a surface learnt to better than half
+    lands on K^ at its upper bound, K^ (1 + 2 rel): the touch comes at about 2 mm/s."""
+    from teleadapt.sweep import plan
+
+    p = plan(ROOT / "sweeps" / "envelope-interior-s20.toml")
+    v = p.variants[47]
+    assert v["follower.compensator.enabled"] and v["objects.0.stiffness"] > 15000.0
+    tr = simulate(p.scenarios[47])
+    m = compute_metrics(tr)
+    assert m["sustained_force_max_N"] <= 2.0 * m["operator_push_peak_N"] + 1.0, m["sustained_force_max_N"]
+    t, sel, xd = tr.t, tr["sel"][:, 0], tr["Xd_f"][:, 0]
+    on = np.flatnonzero((sel[1:] > 0) & (sel[:-1] == 0)) + 1
+    later = [j for j in on if 5.5 < t[j] < 7.0]  # the return after the hand ran the leader in
+    assert later, t[on]
+    assert all(xd[j - 6] < 0.005 for j in later), [(t[j], xd[j - 6]) for j in later]
+    assert m["healthy"], m["problems"]

@@ -816,7 +816,19 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     near = True
                     by_lead = True
                 rob[a, 15] = 0.0
-                if near and sp.landing_force > 0.0 and rob[a, 8] > 0.5 and trusted[a, 0] > 0.0:
+                k_land = trusted[a, 0]
+                if robust and near and not k_land > 0.0:
+                    # a surface learnt but not yet trusted: K^ at its upper bound once known to
+                    # better than half (_PROBE_K_REL). Under a hand below the leave force the first
+                    # touches on 18 400-22 200 N/m were released one by one with the gate shut,
+                    # the hand ran the free leader 12-14 mm in meanwhile, and the reference came
+                    # back at approach_speed_max: 2.2-3.2 N for a 0.5 N push (envelope-interior-s19's
+                    # 40, s20's 47, docs/robustness.md). The surface is the last onset point: the
+                    # estimate's x^_e after so few samples was further off (s20's 47 then failed)
+                    kr = estimator_k_rel_std(est_p, est, a)
+                    if kr < _PROBE_K_REL:
+                        k_land = est_out[a, OUT_K] * (1.0 + 2.0 * kr)
+                if near and sp.landing_force > 0.0 and rob[a, 8] > 0.5 and k_land > 0.0:
                     # landing on the known surface: slow enough that the servo's overshoot
                     # into a stiffness K^ stays near landing_force (selection module docstring);
                     # on the profile the reference decelerates at landing_decel (fed forward)
@@ -826,7 +838,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                         gap = gf
                     if gap < 0.0:
                         gap = 0.0
-                    vt = sp.landing_force / (trusted[a, 0] * sp.landing_time)
+                    vt = sp.landing_force / (k_land * sp.landing_time)
                     vl = np.sqrt(vt * vt + 2.0 * sp.landing_decel * gap)
                     if vl < vlim:
                         vlim = vl
