@@ -79,7 +79,9 @@ follower runs more than ``lead_margin`` ahead of its reference toward the object
 without the follower's compensator sags 9-14 mm ahead: it strikes a surface that the
 reference, and so the operator's intent, is still that far from, at the operator's speed:
 181 mm/s into 50 000 N/m held 12 N over 100 ms). Landing on a
-known surface (``landing_force > 0``, a trusted ``K^``): the limit falls to
+known surface (``landing_force > 0``, a trusted ``K^``; under the robust rule, before one is
+trusted, the estimate at its upper bound ``K^ (1 + 2 rel)`` once its relative standard error
+``rel`` is under 0.5, on the last onset point): the limit falls to
 ``sqrt(v_t^2 + 2 landing_decel gap)`` with ``v_t = landing_force / (K^ landing_time)``, ``gap``
 the reference's distance to the surface and ``landing_time`` the follower servo's stopping
 distance per unit speed, so that the overshoot of a touch, ``K^ v landing_time``, stays near
