@@ -609,7 +609,7 @@ def reference_kernel(est_p, adm_p, bw_p, lim_p, sp, normal, has_object, t_min, e
                     # 0.3 s to follow a release from 2 N to 0.33 N of drift, and a sagging follower
                     # held 0.17-0.36 mm outside the surface stayed inside the 0.26-0.70 mm it had to
                     # clear for 0.5 s (envelope-interior-s15's 41, docs/robustness.md); less the
-                    # estimate's offset walked through the contact
+                    # drift the estimate's offset walked through the contact
                     # (guard d; 0.17 N of it after a 15 s hold on 98 N/m held the state 0.35 s
                     # after the pull-away), at least its noise floor (noise_k of its sigma), not
                     # the entry threshold: enter_force / K^ is 3 mm on 98 N/m

@@ -122,7 +122,9 @@ closes then does not send it back to learning. A released learning contact's wit
 from the surface the untrusted estimate puts (``F_onset / K^``, ``K^`` at its lower bound), once
 its relative standard error is under 0.25. A released trusted contact also ends once the follower
 is outside the trusted surface by ``max(reading, threshold) / K^`` plus 0.05 ``exit_margin``: a
-spring cannot press it from there, the reading is drift. No contact begins while the follower
+spring cannot press it from there, the reading is drift. The reading is the 100-sample average, at
+most the 10-sample average plus ``noise_k`` of its sigma and ``B^ |v|`` while the follower
+withdraws (the slow average alone lags a release by 0.3 s). No contact begins while the follower
 withdraws faster than 5 mm/s (a static object's force only falls then).
 
 The probe (``probe_noise_k > 0``): while learning, the operator pushing and the gate shut for
